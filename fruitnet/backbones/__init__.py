@@ -1,0 +1,30 @@
+"""Feature blocks; importing this package registers them (Conv, C2f, C3k2, SPPF, C2PSA, ...)."""
+
+from fruitnet.backbones.area_attention import A2C2f, AAttn, ABlock
+from fruitnet.backbones.conv import Concat, Conv, DWConv
+from fruitnet.backbones.csp import C3, Bottleneck, C2f, C3k, C3k2
+from fruitnet.backbones.faster import C2fFaster, DropPath, FasterBlock, PConv
+from fruitnet.backbones.psa import C2PSA, Attention, PSABlock
+from fruitnet.backbones.sppf import SPPF
+
+__all__ = [
+    "A2C2f",
+    "AAttn",
+    "ABlock",
+    "Attention",
+    "Bottleneck",
+    "C2PSA",
+    "C2f",
+    "C2fFaster",
+    "C3",
+    "C3k",
+    "C3k2",
+    "Concat",
+    "Conv",
+    "DWConv",
+    "DropPath",
+    "FasterBlock",
+    "PConv",
+    "PSABlock",
+    "SPPF",
+]
