@@ -1,0 +1,10 @@
+"""Detection heads; importing this package registers ``Detect`` and ``AnchorDetect``.
+
+Each head owns its decode (eval-mode forward) and builds its own loss (``head.build_loss(hyp)``).
+"""
+
+from fruitnet.heads.anchors import AnchorDetect
+from fruitnet.heads.detect import Detect
+from fruitnet.heads.dfl import DFL
+
+__all__ = ["DFL", "AnchorDetect", "Detect"]
