@@ -49,8 +49,8 @@ class AnchorDetect(nn.Module):
     Example:
         >>> head = AnchorDetect(1, in_channels=[64, 128, 256]).eval()
         >>> head.stride = [8, 16, 32]
-        >>> feats = [torch.zeros(1, c, 64 // s, 64 // s) for c, s in ((64, 8), (128, 16), (256, 32))]
-        >>> head(feats).shape
+        >>> levels = ((64, 8), (128, 16), (256, 32))
+        >>> head([torch.zeros(1, c, 64 // s, 64 // s) for c, s in levels]).shape
         torch.Size([1, 252, 6])
     """
 
@@ -101,7 +101,7 @@ class AnchorDetect(nn.Module):
         """Record the strides and express :attr:`anchors` in grid units of each level."""
         new = torch.as_tensor(strides, dtype=torch.float32, device=self._stride.device)
         if new.shape != (self.nl,) or not bool((new > 0).all()):
-            raise ValueError(f"AnchorDetect: expected {self.nl} positive strides, got {new.tolist()}")
+            raise ValueError(f"AnchorDetect: need {self.nl} positive strides, got {new.tolist()}")
         old = self._stride
         with torch.no_grad():
             if bool((old > 0).all()):  # already in grid units of the old strides
@@ -143,7 +143,7 @@ class AnchorDetect(nn.Module):
         return torch.cat(out, 1)
 
     def _grid(self, i: int, p: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        """Cell offsets ``[1, 1, H, W, 2]`` (x, y, minus 0.5) and pixel anchors ``[1, na, 1, 1, 2]``."""
+        """Cell offsets ``[1, 1, H, W, 2]`` (x, y − 0.5), pixel anchors ``[1, na, 1, 1, 2]``."""
         key = (p.shape[2], p.shape[3], p.device, p.dtype)
         cached = self._grid_cache.get(i)
         if not is_exporting() and cached is not None and cached[0] == key:

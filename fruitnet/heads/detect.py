@@ -23,11 +23,7 @@ CLS_BRANCHES = ("conv", "dwconv")
 
 def is_exporting() -> bool:
     """True while tracing / exporting / compiling: shape caches must then be rebuilt in-graph."""
-    return (
-        torch.jit.is_tracing()
-        or torch.onnx.is_in_onnx_export()
-        or torch.compiler.is_compiling()
-    )
+    return torch.jit.is_tracing() or torch.onnx.is_in_onnx_export() or torch.compiler.is_compiling()
 
 
 def _class_branch(c: int, c3: int, nc: int, kind: str) -> nn.Sequential:
@@ -63,14 +59,15 @@ class Detect(nn.Module):
     Args:
         nc: Number of classes.
         reg_max: DFL bins per box side.
-        cls_branch: ``"conv"`` or ``"dwconv"`` (given by the builder's context for C3k2/A2C2f graphs).
+        cls_branch: ``"conv"`` or ``"dwconv"`` (the builder passes it from the graph's context
+            when C3k2/A2C2f are present).
         in_channels: Channels of each input level (given by the builder).
 
     Example:
         >>> head = Detect(2, in_channels=[64, 128, 256]).eval()
         >>> head.set_strides([8, 16, 32])
-        >>> feats = [torch.zeros(1, c, 64 // s, 64 // s) for c, s in ((64, 8), (128, 16), (256, 32))]
-        >>> head(feats).shape
+        >>> levels = ((64, 8), (128, 16), (256, 32))
+        >>> head([torch.zeros(1, c, 64 // s, 64 // s) for c, s in levels]).shape
         torch.Size([1, 6, 84])
     """
 
@@ -87,7 +84,7 @@ class Detect(nn.Module):
     ) -> None:
         super().__init__()
         if cls_branch not in CLS_BRANCHES:
-            raise ValueError(f"Detect: cls_branch must be one of {CLS_BRANCHES}, got {cls_branch!r}")
+            raise ValueError(f"Detect: cls_branch must be in {CLS_BRANCHES}, got {cls_branch!r}")
         if not in_channels:
             raise ValueError("Detect: in_channels must list one channel count per input level")
         self.nc = int(nc)
@@ -132,7 +129,7 @@ class Detect(nn.Module):
         return self.decode(raw)
 
     def decode(self, raw: list[torch.Tensor]) -> torch.Tensor:
-        """Decode train-mode outputs ``[B, no, H_i, W_i]`` into ``[B, 4 + nc, A]`` (xywh px, scores)."""
+        """Decode train-mode outputs ``[B, no, H_i, W_i]`` into ``[B, 4 + nc, A]``."""
         b = raw[0].shape[0]
         flat = torch.cat([r.view(b, self.no, -1) for r in raw], 2)
         box, cls = flat.split((4 * self.reg_max, self.nc), 1)
@@ -141,7 +138,7 @@ class Detect(nn.Module):
         return torch.cat((xywh, cls.sigmoid()), 1)
 
     def _anchors_for(self, raw: list[torch.Tensor]) -> tuple[torch.Tensor, torch.Tensor]:
-        """Anchor points ``[2, A]`` and strides ``[1, A]``, cached per input shape outside export."""
+        """Anchor points ``[2, A]`` and strides ``[1, A]``, cached per shape (not in export)."""
         if is_exporting():
             points, strides = make_anchors(raw, self.stride, 0.5)
             return points.transpose(0, 1), strides.transpose(0, 1)
