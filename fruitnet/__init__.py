@@ -1,3 +1,53 @@
-"""fruitnet: perception toolkit for fruit-harvesting robots."""
+"""fruitnet: perception toolkit for fruit-harvesting robots.
+
+Importing the package registers every module (backbones, attention, necks, heads), so names in
+model YAMLs resolve through :mod:`fruitnet.registry`.
+
+Example:
+    >>> import fruitnet
+    >>> model = fruitnet.build_model("yolov8n.yaml", nc=1)
+    >>> fruitnet.profile(model, imgsz=640)["params"]
+    3011043
+"""
+
+from __future__ import annotations
+
+from importlib import import_module
+from typing import Any
+
+from fruitnet import attention, backbones, heads, necks, registry  # noqa: F401  (registration)
+from fruitnet.builder import ModelConfigError, build_model
+from fruitnet.config import ConfigError
+from fruitnet.engine.complexity import profile
+from fruitnet.engine.results import Detections
+from fruitnet.model import DetectionModel
+from fruitnet.registry import list_modules
 
 __version__ = "0.1.0"
+
+# Heavier entry points load on first use so that `import fruitnet` stays fast.
+_LAZY = {
+    "load": ("fruitnet.engine.predictor", "load"),
+    "evaluate_coco": ("fruitnet.engine.coco_eval", "evaluate_coco"),
+}
+
+
+def __getattr__(name: str) -> Any:
+    if name in _LAZY:
+        module, attr = _LAZY[name]
+        return getattr(import_module(module), attr)
+    raise AttributeError(f"module 'fruitnet' has no attribute {name!r}")
+
+
+__all__ = [
+    "ConfigError",
+    "DetectionModel",
+    "Detections",
+    "ModelConfigError",
+    "build_model",
+    "evaluate_coco",
+    "list_modules",
+    "load",
+    "profile",
+    "registry",
+]

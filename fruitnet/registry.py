@@ -101,7 +101,7 @@ def register(
         role: One of ``block``, ``attention``, ``concat``, ``head``, ``passthrough`` (module doc).
         repeat_aware: Whether the class takes ``repeats`` as its third positional argument.
         aliases: Other accepted spellings.
-        scale_kwargs: ``{"mlx": {"c3k": True}}``: keyword arguments forced at the listed scales.
+        scale_kwargs: ``{"m": {"c3k": True}, "l": {...}}``: keyword arguments forced per scale.
         context: Facts this module contributes to modules built after it.
         context_kwargs: Keyword arguments this module accepts from the build context.
 
