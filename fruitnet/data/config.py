@@ -1,0 +1,162 @@
+"""Dataset configuration: the Ultralytics data YAML and the image lists it points to.
+
+The YAML has ``path`` (dataset root, relative to the YAML's folder), ``train``, ``val`` and an
+optional ``test`` (each a folder, a ``.txt`` list of images, a COCO ``.json`` file, or a list of
+those, relative to ``path``) and ``names`` (a list or an ``{id: name}`` mapping).
+
+Example:
+    >>> cfg = load_data_config("orchard/data.yaml")  # doctest: +SKIP
+    >>> cfg.nc, cfg.names
+    (1, {0: 'apple'})
+"""
+
+from __future__ import annotations
+
+import os
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import yaml
+
+IMG_SUFFIXES = (".jpg", ".jpeg", ".png", ".bmp", ".tif", ".tiff", ".webp")
+SPLITS = ("train", "val", "test")
+
+
+class DataConfigError(ValueError):
+    """A data YAML that cannot be used; the message names the file and the key or folder."""
+
+
+@dataclass
+class DataConfig:
+    """A resolved data YAML.
+
+    Attributes:
+        path: Dataset root (absolute).
+        train: Sources of the training split (folders, ``.txt`` lists or COCO ``.json`` files).
+        val: Sources of the validation split.
+        test: Sources of the test split (may be empty).
+        names: Class id → name.
+        nc: Number of classes.
+        source: The YAML file the config was read from (``None`` when built in code).
+    """
+
+    path: Path
+    train: list[Path]
+    val: list[Path]
+    test: list[Path] = field(default_factory=list)
+    names: dict[int, str] = field(default_factory=dict)
+    nc: int = 0
+    source: Path | None = None
+
+    def split(self, name: str) -> list[Path]:
+        """The sources of split ``name`` (``train``, ``val`` or ``test``)."""
+        if name not in SPLITS:
+            raise DataConfigError(f"unknown split {name!r}; expected one of {SPLITS}")
+        sources = getattr(self, name)
+        if not sources:
+            raise DataConfigError(f"{self.source or 'data config'}: split {name!r} is not defined")
+        return sources
+
+
+def _parse_names(raw: object, source: Path) -> dict[int, str]:
+    if isinstance(raw, list):
+        names = {i: str(n) for i, n in enumerate(raw)}
+    elif isinstance(raw, dict):
+        try:
+            names = {int(k): str(v) for k, v in raw.items()}
+        except (TypeError, ValueError) as err:
+            raise DataConfigError(f"{source}: 'names' keys must be integers ({err})") from None
+    else:
+        raise DataConfigError(f"{source}: 'names' must be a list or a mapping, got {raw!r}")
+    if not names:
+        raise DataConfigError(f"{source}: 'names' is empty")
+    if sorted(names) != list(range(len(names))):
+        raise DataConfigError(f"{source}: 'names' ids must be 0..nc-1, got {sorted(names)}")
+    return dict(sorted(names.items()))
+
+
+def _resolve_sources(raw: object, root: Path, key: str, source: Path) -> list[Path]:
+    entries = raw if isinstance(raw, list) else [raw]
+    out = []
+    for entry in entries:
+        if not isinstance(entry, str | os.PathLike):
+            raise DataConfigError(f"{source}: '{key}' entries must be paths, got {entry!r}")
+        p = Path(entry).expanduser()
+        p = p if p.is_absolute() else root / p
+        if not p.exists():
+            raise DataConfigError(f"{source}: '{key}' path not found: {p}")
+        out.append(p.resolve())
+    return out
+
+
+def load_data_config(path: str | os.PathLike) -> DataConfig:
+    """Read and check an Ultralytics-format data YAML.
+
+    Args:
+        path: The YAML file.
+
+    Returns:
+        The resolved :class:`DataConfig`; every listed folder/file exists.
+
+    Raises:
+        DataConfigError: Missing file, invalid YAML, a missing key, or a path that does not exist
+            (the one-line message names the YAML and the key/folder).
+    """
+    source = Path(path).expanduser().resolve()
+    if not source.is_file():
+        raise DataConfigError(f"data config not found: {source}")
+    try:
+        raw = yaml.safe_load(source.read_text())
+    except yaml.YAMLError as err:
+        first = str(err).strip().splitlines()[0]
+        raise DataConfigError(f"{source}: invalid YAML ({first})") from None
+    if not isinstance(raw, dict):
+        raise DataConfigError(f"{source}: expected a mapping with path/train/val/names")
+    for key in ("train", "val", "names"):
+        if raw.get(key) in (None, "", []):
+            raise DataConfigError(f"{source}: missing key '{key}'")
+    root = Path(str(raw.get("path") or ".")).expanduser()
+    root = (root if root.is_absolute() else source.parent / root).resolve()
+    if not root.is_dir():
+        raise DataConfigError(f"{source}: dataset root 'path' not found: {root}")
+    names = _parse_names(raw["names"], source)
+    if "nc" in raw and int(raw["nc"]) != len(names):
+        raise DataConfigError(f"{source}: nc={raw['nc']} but 'names' has {len(names)} entries")
+    splits = {
+        key: _resolve_sources(raw[key], root, key, source) if raw.get(key) else [] for key in SPLITS
+    }
+    return DataConfig(path=root, **splits, names=names, nc=len(names), source=source)
+
+
+def list_images(sources: list[Path]) -> list[Path]:
+    """Image files of folders (recursive) and ``.txt`` lists, sorted, duplicates removed.
+
+    ``.txt`` lines are relative to the list's folder (``./images/x.jpg`` as Ultralytics writes).
+
+    Raises:
+        DataConfigError: When a source is neither a folder, a ``.txt`` list nor an image.
+    """
+    files: list[Path] = []
+    for src in sources:
+        if src.is_dir():
+            files += [p for p in src.rglob("*") if p.suffix.lower() in IMG_SUFFIXES]
+        elif src.suffix == ".txt":
+            for line in src.read_text().splitlines():
+                line = line.strip()
+                if line:
+                    p = Path(line)
+                    files.append(p if p.is_absolute() else (src.parent / p))
+        elif src.suffix.lower() in IMG_SUFFIXES:
+            files.append(src)
+        else:
+            raise DataConfigError(f"unsupported image source {src} (folder, .txt or .json)")
+    return sorted({Path(os.path.abspath(p)) for p in files})
+
+
+def image_to_label_path(image: Path) -> Path:
+    """Ultralytics label path: the last ``/images/`` becomes ``/labels/``, suffix ``.txt``."""
+    sa, sb = f"{os.sep}images{os.sep}", f"{os.sep}labels{os.sep}"
+    s = str(image)
+    if sa in s:
+        s = sb.join(s.rsplit(sa, 1))
+    return Path(s).with_suffix(".txt")

@@ -1,0 +1,298 @@
+"""The YOLO dataset: validated records in, letterboxed and augmented samples out.
+
+Every sample's randomness comes from ``(seed, epoch, index)`` only, so the same seed gives the
+same batches whatever the number of workers. The epoch lives in a shared-memory tensor, so
+``set_epoch`` reaches persistent worker processes too.
+"""
+
+from __future__ import annotations
+
+import cv2
+import numpy as np
+import torch
+from torch.utils.data import Dataset
+
+from fruitnet.data.augment import build_transform, merge_augment, reseed
+from fruitnet.data.config import DataConfig
+from fruitnet.data.formats import LabelRecord
+from fruitnet.data.letterbox import letterbox, rect_batch_shapes
+from fruitnet.data.mosaic import Sample, mosaic4
+from fruitnet.data.scan import scan_split
+from fruitnet.data.validate import ValidationReport
+
+
+def _xywhn_to_xyxy(b: np.ndarray, w: int, h: int) -> np.ndarray:
+    out = np.empty_like(b, dtype=np.float32)
+    out[:, 0], out[:, 2] = (b[:, 0] - b[:, 2] / 2) * w, (b[:, 0] + b[:, 2] / 2) * w
+    out[:, 1], out[:, 3] = (b[:, 1] - b[:, 3] / 2) * h, (b[:, 1] + b[:, 3] / 2) * h
+    return out
+
+
+def masks_to_boxes(masks: list[np.ndarray]) -> np.ndarray:
+    """Tight pixel ``x1, y1, x2, y2`` (x2/y2 exclusive) of each mask; NaN rows for empty masks."""
+    out = np.full((len(masks), 4), np.nan, np.float32)
+    for i, m in enumerate(masks):
+        x, y, w, h = cv2.boundingRect((m > 0).astype(np.uint8))
+        if w and h:
+            out[i] = (x, y, x + w, y + h)
+    return out
+
+
+class YoloDataset(Dataset):
+    """Images and YOLO labels, validated, with Ultralytics-style augmentation.
+
+    Each item is a dict: ``img`` uint8 ``[3, H, W]`` RGB, ``cls`` ``[n]`` float32, ``bboxes``
+    ``[n, 4]`` float32 ``cx, cy, w, h`` normalised to the network input, ``im_file``,
+    ``ori_shape`` ``(h0, w0)``, ``ratio_pad`` ``((rh, rw), (pad_w, pad_h))`` and ``masks``
+    (``[n, H/mask_ratio, W/mask_ratio]`` uint8, or ``None``). ``ratio_pad`` maps predictions back
+    to original pixels for non-augmented (validation) samples.
+
+    Attributes:
+        labels: The usable records (skipped images and dropped rows are in ``report``).
+        names: Class id → name.
+        report: The :class:`ValidationReport` of the scan.
+    """
+
+    def __init__(
+        self,
+        records: list[LabelRecord],
+        names: dict[int, str],
+        imgsz: int = 640,
+        augment: dict | None = None,
+        training: bool = False,
+        rect: bool = False,
+        stride: int = 32,
+        use_masks: bool = False,
+        mask_ratio: int = 4,
+        report: ValidationReport | None = None,
+    ) -> None:
+        self.labels = [self._drop_crowd(r) if training else r for r in records]
+        self.names = dict(names)
+        self.imgsz, self.training, self.rect, self.stride = imgsz, training, rect, stride
+        self.use_masks, self.mask_ratio = use_masks, mask_ratio
+        self.report = report or ValidationReport()
+        self.hyp = merge_augment(augment)
+        self.augment = training
+        if training:
+            self.tf_mosaic = build_transform(self.hyp, imgsz, mosaic=True)
+            self.tf_single = build_transform(self.hyp, imgsz, mosaic=False)
+        # epoch, total_epochs, seed: shared memory so that worker processes see set_epoch.
+        self._state = torch.tensor([0, 0, 0], dtype=torch.int64).share_memory_()
+        self.batch_shapes: np.ndarray | None = None
+
+    @staticmethod
+    def _drop_crowd(r: LabelRecord) -> LabelRecord:
+        if not r.iscrowd.any():
+            return r
+        keep = ~r.iscrowd
+        segs = [s for s, k in zip(r.segments, keep) if k] if r.segments else []
+        return LabelRecord(
+            r.im_file, r.shape, r.cls[keep], r.bboxes[keep], segs, r.iscrowd[keep], r.label_file
+        )
+
+    def __len__(self) -> int:
+        return len(self.labels)
+
+    @property
+    def epoch(self) -> int:
+        """Current epoch (0-based), as set by :meth:`set_epoch`."""
+        return int(self._state[0])
+
+    @property
+    def seed(self) -> int:
+        """Base seed of the augmentation randomness."""
+        return int(self._state[2])
+
+    def set_seed(self, seed: int) -> None:
+        """Set the base seed (the loader does this from its ``seed``)."""
+        self._state[2] = int(seed)
+
+    def set_epoch(self, epoch: int, total_epochs: int = 0) -> None:
+        """Set the epoch; mosaic is off for the last ``close_mosaic`` epochs of ``total_epochs``."""
+        self._state[0], self._state[1] = int(epoch), int(total_epochs)
+
+    @property
+    def mosaic_active(self) -> bool:
+        """Whether mosaic may be applied at the current epoch."""
+        if not self.training or self.rect or self.hyp["mosaic"] <= 0:
+            return False
+        epoch, total = int(self._state[0]), int(self._state[1])
+        return not (total and epoch >= total - int(self.hyp["close_mosaic"]))
+
+    def set_rect_batches(self, batch_size: int) -> list[list[int]]:
+        """Sort images by aspect ratio and give each batch one stride-multiple shape.
+
+        Returns:
+            The batches as lists of indices (into the re-ordered ``labels``).
+        """
+        shapes = np.array([r.shape for r in self.labels], np.float64).reshape(-1, 2)
+        order, batch_shapes = rect_batch_shapes(shapes, batch_size, self.imgsz, self.stride)
+        self.labels = [self.labels[i] for i in order]
+        self.batch_shapes = batch_shapes
+        n = len(self.labels)
+        return [list(range(i, min(i + batch_size, n))) for i in range(0, n, batch_size)]
+
+    def _read(self, index: int) -> np.ndarray:
+        path = self.labels[index].im_file
+        img = cv2.imread(path, cv2.IMREAD_COLOR)
+        if img is None:
+            raise FileNotFoundError(
+                f"image disappeared or became unreadable since the scan: {path}"
+            )
+        return cv2.cvtColor(img, cv2.COLOR_BGR2RGB)
+
+    def _masks(self, rec: LabelRecord, h: int, w: int, boxes: np.ndarray) -> list[np.ndarray]:
+        out = []
+        for i in range(len(rec)):
+            m = np.zeros((h, w), np.uint8)
+            polys = rec.segments[i] if rec.segments else []
+            if polys:
+                pts = [np.round(p * np.array([w, h])).astype(np.int32) for p in polys]
+                cv2.fillPoly(m, pts, 1)
+            else:
+                x1, y1, x2, y2 = np.round(boxes[i]).astype(int)
+                m[y1:y2, x1:x2] = 1
+            out.append(m)
+        return out
+
+    def load_sample(self, index: int) -> tuple[Sample, tuple[int, int]]:
+        """Read an image, resized so its long side is ``imgsz``, with pixel boxes and masks."""
+        rec = self.labels[index]
+        img = self._read(index)
+        h0, w0 = img.shape[:2]
+        r = self.imgsz / max(h0, w0)
+        if r != 1:
+            interp = cv2.INTER_LINEAR if (self.augment or r > 1) else cv2.INTER_AREA
+            img = cv2.resize(img, (round(w0 * r), round(h0 * r)), interpolation=interp)
+        h, w = img.shape[:2]
+        boxes = _xywhn_to_xyxy(rec.bboxes, w, h)
+        masks = self._masks(rec, h, w, boxes) if self.use_masks else None
+        return Sample(img, boxes, rec.cls.copy(), masks), (h0, w0)
+
+    def _rng(self, index: int) -> np.random.Generator:
+        return np.random.default_rng([self.seed, self.epoch, index])
+
+    def _mosaic(self, index: int, rng: np.random.Generator) -> Sample:
+        others = rng.integers(0, len(self), 3)
+        samples = [self.load_sample(int(i))[0] for i in (index, *others)]
+        s = self.imgsz
+        center = (int(rng.uniform(s / 2, 1.5 * s)), int(rng.uniform(s / 2, 1.5 * s)))
+        return mosaic4(samples, s, center)
+
+    def __getitem__(self, index: int) -> dict:
+        rng = self._rng(index)
+        rec = self.labels[index]
+        shape = (
+            tuple(int(v) for v in self.batch_shapes[index])
+            if self.batch_shapes is not None
+            else (self.imgsz, self.imgsz)
+        )
+        if self.training and self.mosaic_active and rng.random() < self.hyp["mosaic"]:
+            smp, transform = self._mosaic(index, rng), self.tf_mosaic
+            ori_shape, ratio_pad = rec.shape, ((1.0, 1.0), (0.0, 0.0))
+        else:
+            smp, ori_shape = self.load_sample(index)
+            h, w = smp.img.shape[:2]
+            scale = min(1.0, shape[0] / h, shape[1] / w)  # no upscaling (Ultralytics scaleup=False)
+            img, boxes, masks, ((rh, rw), pad) = letterbox(
+                smp.img, shape, smp.boxes, smp.masks, ratio=scale
+            )
+            # Fold load_sample's resize into the ratio: original pixels -> network pixels.
+            ratio_pad = ((rh * h / ori_shape[0], rw * w / ori_shape[1]), pad)
+            smp = Sample(img, boxes, smp.cls, masks)
+            transform = self.tf_single if self.training else None
+        if transform is not None:
+            smp = self._apply(transform, smp, rng)
+        return self._to_item(smp, rec.im_file, ori_shape, ratio_pad)
+
+    def _apply(self, transform, smp: Sample, rng: np.random.Generator) -> Sample:
+        reseed(transform, rng)
+        h, w = smp.img.shape[:2]
+        boxes = np.clip(smp.boxes, 0, [w, h, w, h])
+        ok = (boxes[:, 2] > boxes[:, 0]) & (boxes[:, 3] > boxes[:, 1])
+        idx = np.nonzero(ok)[0]
+        kwargs = {"image": smp.img, "bboxes": boxes[ok], "idx": idx}
+        if smp.masks is not None and len(idx):
+            kwargs["masks"] = [smp.masks[i] for i in idx]
+        out = transform(**kwargs)
+        kept = np.asarray(out["idx"], np.int64)
+        boxes = np.asarray(out["bboxes"], np.float32).reshape(-1, 4)
+        masks = None
+        if smp.masks is not None:
+            pos = {int(j): k for k, j in enumerate(idx)}
+            masks = [out["masks"][pos[int(j)]] for j in kept] if len(kept) else []
+            if masks:  # masks give tight boxes after rotation/shear
+                tight = masks_to_boxes(masks)
+                good = ~np.isnan(tight[:, 0])
+                boxes, kept, masks = tight[good], kept[good], [m for m, g in zip(masks, good) if g]
+        return Sample(out["image"], boxes, smp.cls[kept], masks)
+
+    def _to_item(self, smp: Sample, im_file: str, ori_shape, ratio_pad) -> dict:
+        h, w = smp.img.shape[:2]
+        b = smp.boxes.reshape(-1, 4)
+        xywh = np.stack(
+            [
+                (b[:, 0] + b[:, 2]) / 2 / w,
+                (b[:, 1] + b[:, 3]) / 2 / h,
+                (b[:, 2] - b[:, 0]) / w,
+                (b[:, 3] - b[:, 1]) / h,
+            ],
+            axis=1,
+        ).astype(np.float32)
+        masks = None
+        if self.use_masks:
+            r = self.mask_ratio
+            stack = [m[r // 2 :: r, r // 2 :: r] for m in (smp.masks or [])]
+            masks = torch.from_numpy(
+                np.stack(stack) if stack else np.zeros((0, h // r, w // r), np.uint8)
+            )
+        return {
+            "img": torch.from_numpy(np.ascontiguousarray(smp.img.transpose(2, 0, 1))),
+            "cls": torch.from_numpy(smp.cls.astype(np.float32)),
+            "bboxes": torch.from_numpy(xywh),
+            "im_file": im_file,
+            "ori_shape": tuple(int(v) for v in ori_shape),
+            "ratio_pad": ratio_pad,
+            "masks": masks,
+        }
+
+
+def build_dataset(
+    cfg: DataConfig,
+    split: str = "train",
+    imgsz: int = 640,
+    augment: dict | None = None,
+    training: bool | None = None,
+    rect: bool = False,
+    stride: int = 32,
+    cache: bool = True,
+    use_masks: bool = False,
+) -> YoloDataset:
+    """Scan, validate and wrap one split of a data config.
+
+    Args:
+        cfg: From :func:`fruitnet.data.load_data_config`.
+        split: ``train``, ``val`` or ``test``.
+        imgsz: Network input size.
+        augment: Overrides of :data:`DEFAULT_AUGMENT` (used when ``training``).
+        training: Apply augmentation (default: ``split == "train"``).
+        rect: Rectangular letterboxed batches (validation); set by the loader's batch size.
+        stride: Model stride; rect shapes are multiples of it.
+        cache: Use the label cache.
+        use_masks: Also yield instance masks (from polygons, else filled boxes).
+
+    Returns:
+        The dataset; its ``report`` lists every skipped image and dropped row.
+    """
+    records, report = scan_split(cfg.split(split), cfg.nc, cfg.names, cache=cache)
+    return YoloDataset(
+        records,
+        cfg.names,
+        imgsz=imgsz,
+        augment=augment,
+        training=split == "train" if training is None else training,
+        rect=rect,
+        stride=stride,
+        use_masks=use_masks,
+        report=report,
+    )

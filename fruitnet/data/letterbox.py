@@ -1,0 +1,108 @@
+"""Letterbox resizing and Ultralytics rectangular-batch shapes.
+
+``letterbox`` scales an image to fit ``(H, W)`` keeping its aspect ratio and pads the rest with
+grey 114, centred. The returned ``ratio_pad = ((rh, rw), (pad_w, pad_h))`` maps network pixels
+back to original ones: ``x0 = (x - pad_w) / rw``, ``y0 = (y - pad_h) / rh``.
+"""
+
+from __future__ import annotations
+
+import math
+
+import cv2
+import numpy as np
+
+PAD_VALUE = 114
+
+
+def letterbox_params(
+    shape: tuple[int, int], new_shape: tuple[int, int], ratio: float | None = None
+) -> tuple[tuple[int, int], tuple[float, float], tuple[int, int, int, int]]:
+    """Resize size and padding for letterboxing.
+
+    Args:
+        shape: Original ``(h0, w0)``.
+        new_shape: Target ``(H, W)``.
+        ratio: Scale to use (default: the largest that fits).
+
+    Returns:
+        ``((nh, nw), (rh, rw), (top, bottom, left, right))``.
+    """
+    h0, w0 = shape
+    H, W = new_shape
+    r = min(H / h0, W / w0) if ratio is None else ratio
+    nw, nh = min(round(w0 * r), W), min(round(h0 * r), H)
+    dw, dh = (W - nw) / 2, (H - nh) / 2
+    left, top = round(dw - 0.1), round(dh - 0.1)
+    return (nh, nw), (nh / h0, nw / w0), (top, H - nh - top, left, W - nw - left)
+
+
+def letterbox(
+    img: np.ndarray,
+    new_shape: tuple[int, int],
+    boxes: np.ndarray | None = None,
+    masks: list[np.ndarray] | None = None,
+    ratio: float | None = None,
+) -> tuple[np.ndarray, np.ndarray | None, list[np.ndarray] | None, tuple]:
+    """Letterbox an image, its pixel ``x1y1x2y2`` boxes and its instance masks together.
+
+    Returns:
+        ``(img, boxes, masks, ratio_pad)`` with ``ratio_pad = ((rh, rw), (pad_w, pad_h))``.
+    """
+    (nh, nw), (rh, rw), (top, bottom, left, right) = letterbox_params(
+        img.shape[:2], new_shape, ratio
+    )
+    if (nh, nw) != img.shape[:2]:
+        interp = cv2.INTER_AREA if nh < img.shape[0] else cv2.INTER_LINEAR
+        img = cv2.resize(img, (nw, nh), interpolation=interp)
+    img = cv2.copyMakeBorder(
+        img, top, bottom, left, right, cv2.BORDER_CONSTANT, value=(PAD_VALUE,) * 3
+    )
+    if boxes is not None:
+        boxes = boxes * np.array([rw, rh, rw, rh], np.float32) + np.array(
+            [left, top, left, top], np.float32
+        )
+    if masks is not None:
+        masks = [
+            cv2.copyMakeBorder(
+                cv2.resize(m, (nw, nh), interpolation=cv2.INTER_NEAREST),
+                top,
+                bottom,
+                left,
+                right,
+                cv2.BORDER_CONSTANT,
+                value=0,
+            )
+            for m in masks
+        ]
+    return img, boxes, masks, ((rh, rw), (float(left), float(top)))
+
+
+def rect_batch_shapes(
+    shapes: np.ndarray, batch_size: int, imgsz: int, stride: int = 32, pad: float = 0.5
+) -> tuple[np.ndarray, np.ndarray]:
+    """Ultralytics rectangular batches: sort by aspect ratio, one shape per batch.
+
+    Args:
+        shapes: ``[N, 2]`` original ``(h, w)``.
+        batch_size: Images per batch.
+        imgsz: Long side of the network input.
+        stride: Shapes are rounded up to a multiple of it.
+        pad: Extra stride fraction (Ultralytics uses 0.5 for validation).
+
+    Returns:
+        ``(order [N], batch_shape [N, 2])``: the image order (by aspect ratio ``h/w``) and, for
+        each position in that order, its batch's ``(H, W)``.
+    """
+    ar = shapes[:, 0] / shapes[:, 1]
+    order = np.argsort(ar, kind="stable")
+    ar = ar[order]
+    n = len(order)
+    nb = math.ceil(n / batch_size)
+    out = np.zeros((n, 2), np.int64)
+    for b in range(nb):
+        sl = slice(b * batch_size, min((b + 1) * batch_size, n))
+        lo, hi = ar[sl].min(), ar[sl].max()
+        rel = [hi, 1.0] if hi < 1 else ([1.0, 1 / lo] if lo > 1 else [1.0, 1.0])
+        out[sl] = np.ceil(np.array(rel) * imgsz / stride + pad).astype(np.int64) * stride
+    return order, out

@@ -1,0 +1,131 @@
+"""Write a synthetic orchard as a YOLO dataset, in parallel and deterministically.
+
+Layout under ``out``: ``images/{split}/NNNNNN.jpg`` (JPEG quality 95, or png),
+``labels/{split}/NNNNNN.txt`` (visible boxes of labelled objects), ``depth/{split}/NNNNNN.png``
+(uint16 mm), ``gt/{split}/NNNNNN.json``, ``camera.json`` and ``data.yaml``. Image i of a split is
+rendered from ``default_rng([seed, split_code, i])`` alone, so the output is identical whatever
+the number of workers.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from multiprocessing import get_context
+from pathlib import Path
+
+import cv2
+import numpy as np
+import yaml
+
+from fruitnet.data.synthetic.camera import Camera
+from fruitnet.data.synthetic.groundtruth import build_ground_truth, yolo_lines
+from fruitnet.data.synthetic.render import render
+from fruitnet.data.synthetic.scene import CLASSES, sample_scene
+
+SPLIT_CODES = {"train": 0, "val": 1, "test": 2}
+GENERATOR_VERSION = 1
+
+
+def render_scene(
+    rng: np.random.Generator | int, imgsz: int = 320, kind: str = "apple"
+) -> tuple[np.ndarray, np.ndarray, dict]:
+    """Render one frame.
+
+    Args:
+        rng: A generator, or an int seed.
+        imgsz: Square image size.
+        kind: ``apple`` or ``tomato``.
+
+    Returns:
+        ``(image_rgb uint8 [S, S, 3], depth uint16 [S, S] mm, ground-truth dict)``; the dict's
+        ``image``/``depth`` paths are ``None`` until written.
+    """
+    if not isinstance(rng, np.random.Generator):
+        rng = np.random.default_rng(rng)
+    scene = sample_scene(rng, Camera.for_size(imgsz), kind)
+    frame = render(scene)
+    return frame.image, frame.depth, build_ground_truth(scene, frame)
+
+
+def _write_one(task: tuple) -> int:
+    out, split, index, imgsz, seed, kind, ext = task
+    cv2.setNumThreads(1)
+    rng = np.random.default_rng([seed, SPLIT_CODES[split], index])
+    image, depth, gt = render_scene(rng, imgsz, kind)
+    stem = f"{index:06d}"
+    gt["image"] = f"images/{split}/{stem}.{ext}"
+    gt["depth"] = f"depth/{split}/{stem}.png"
+    params = [cv2.IMWRITE_JPEG_QUALITY, 95] if ext == "jpg" else []
+    cv2.imwrite(str(out / gt["image"]), cv2.cvtColor(image, cv2.COLOR_RGB2BGR), params)
+    cv2.imwrite(str(out / gt["depth"]), depth)
+    lines = yolo_lines(gt)
+    (out / "labels" / split / f"{stem}.txt").write_text("".join(f"{r}\n" for r in lines))
+    (out / "gt" / split / f"{stem}.json").write_text(json.dumps(gt, separators=(",", ":")))
+    return len(lines)
+
+
+def generate_dataset(
+    out: str | os.PathLike,
+    train: int = 400,
+    val: int = 100,
+    imgsz: int = 320,
+    seed: int = 0,
+    kind: str = "apple",
+    workers: int | None = None,
+    image_format: str = "jpg",
+    test: int = 0,
+) -> Path:
+    """Render a synthetic orchard dataset.
+
+    Args:
+        out: Output folder (created).
+        train: Training images.
+        val: Validation images.
+        imgsz: Square image size.
+        seed: Base seed; the same seed gives byte-identical labels and identical images.
+        kind: ``apple`` (class ``apple``) or ``tomato`` (``tomato_ripe``, ``tomato_unripe``,
+            ``calyx``).
+        workers: Processes (default: CPU count, at most 8; 0 or 1 = in this process).
+        image_format: ``jpg`` or ``png``.
+        test: Test images (0 = no test split).
+
+    Returns:
+        Path of the written ``data.yaml``.
+    """
+    if kind not in CLASSES:
+        raise ValueError(f"unknown kind {kind!r}; expected one of {sorted(CLASSES)}")
+    if image_format not in ("jpg", "png"):
+        raise ValueError(f"image_format must be 'jpg' or 'png', got {image_format!r}")
+    out = Path(out)
+    counts = {"train": train, "val": val, "test": test}
+    tasks = []
+    for split, n in counts.items():
+        if n <= 0:
+            continue
+        for sub in ("images", "labels", "depth", "gt"):
+            (out / sub / split).mkdir(parents=True, exist_ok=True)
+        tasks += [(out, split, i, imgsz, seed, kind, image_format) for i in range(n)]
+    workers = min(os.cpu_count() or 1, 8) if workers is None else workers
+    if workers > 1 and len(tasks) > 1:
+        with get_context("fork").Pool(workers) as pool:
+            list(pool.imap_unordered(_write_one, tasks, chunksize=8))
+    else:
+        for t in tasks:
+            _write_one(t)
+    cam = Camera.for_size(imgsz)
+    (out / "camera.json").write_text(json.dumps(cam.to_dict(), indent=2))
+    data = {"path": ".", "train": "images/train", "val": "images/val"}
+    if test > 0:
+        data["test"] = "images/test"
+    data["names"] = dict(enumerate(CLASSES[kind]))
+    data["synthetic"] = {
+        "kind": kind,
+        "seed": seed,
+        "imgsz": imgsz,
+        "counts": counts,
+        "version": GENERATOR_VERSION,
+    }
+    yaml_path = out / "data.yaml"
+    yaml_path.write_text(yaml.safe_dump(data, sort_keys=False))
+    return yaml_path

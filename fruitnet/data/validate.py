@@ -1,0 +1,227 @@
+"""Validation of images and label rows, and the report that counts every problem.
+
+Issue kinds (the keys of :attr:`ValidationReport.counts`):
+
+=====================  ==========================================================  ===========
+kind                   meaning                                                     action
+=====================  ==========================================================  ===========
+image_empty            zero-byte image file                                        image skipped
+image_unreadable       not an image (PIL cannot identify it) / cannot be opened    image skipped
+image_corrupt          decoding fails (broken data)                                image skipped
+image_truncated        JPEG without its end-of-image marker / truncated stream     image skipped
+image_too_small        width or height below 10 px                                 image skipped
+label_columns          row with a column count other than 5 or 1 + 2k (k >= 3)     row dropped
+label_non_numeric      a value that is not a finite number / non-integer class     row dropped
+label_negative_class   class id < 0                                                row dropped
+label_class_range      class id >= nc                                              row dropped
+label_out_of_range     a coordinate outside [0, 1]                                 row dropped
+label_zero_area        box (or polygon) width or height of 0                       row dropped
+label_duplicate        the same row again in one file                              row dropped
+label_missing          no label file: a background image (valid, informational)    kept
+label_empty            empty label file: a background image (valid)                kept
+=====================  ==========================================================  ===========
+"""
+
+from __future__ import annotations
+
+from collections import Counter
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+from PIL import Image, UnidentifiedImageError
+
+#: Kinds that are informational (valid data), not problems.
+INFO_KINDS = ("label_missing", "label_empty")
+MIN_IMAGE_SIZE = 10
+_EPS = 1e-6
+
+
+@dataclass
+class ValidationReport:
+    """Counts and ``file:line: message`` lines of every problem found in a split.
+
+    Attributes:
+        counts: Issue kind → number of occurrences.
+        messages: One line per issue, in scan order.
+        n_images: Images listed.
+        n_images_ok: Images that passed the image checks (the usable ones).
+        n_instances: Label rows kept.
+    """
+
+    counts: Counter = field(default_factory=Counter)
+    messages: list[str] = field(default_factory=list)
+    n_images: int = 0
+    n_images_ok: int = 0
+    n_instances: int = 0
+
+    def add(self, kind: str, message: str) -> None:
+        """Record one issue."""
+        self.counts[kind] += 1
+        self.messages.append(message)
+
+    @property
+    def problems(self) -> dict[str, int]:
+        """Counts of the real problems (background images excluded)."""
+        return {k: v for k, v in sorted(self.counts.items()) if k not in INFO_KINDS and v}
+
+    def summary(self, max_messages: int = 20) -> str:
+        """Human-readable report: totals, counts per kind and the first messages."""
+        lines = [
+            f"{self.n_images} images, {self.n_images_ok} usable, "
+            f"{self.n_images - self.n_images_ok} skipped, {self.n_instances} instances"
+        ]
+        lines += [f"  {k}: {v}" for k, v in sorted(self.counts.items()) if v]
+        shown = [m for m in self.messages if not m.endswith("(background image)")]
+        lines += [f"  {m}" for m in shown[:max_messages]]
+        if len(shown) > max_messages:
+            lines.append(f"  ... {len(shown) - max_messages} more")
+        return "\n".join(lines)
+
+    def to_dict(self) -> dict:
+        """JSON-ready form (used by the label cache)."""
+        return {
+            "counts": dict(self.counts),
+            "messages": self.messages,
+            "n_images": self.n_images,
+            "n_images_ok": self.n_images_ok,
+            "n_instances": self.n_instances,
+        }
+
+    @classmethod
+    def from_dict(cls, d: dict) -> ValidationReport:
+        """Inverse of :meth:`to_dict`."""
+        return cls(
+            Counter(d["counts"]),
+            list(d["messages"]),
+            d["n_images"],
+            d["n_images_ok"],
+            d["n_instances"],
+        )
+
+
+def check_image(path: str | Path) -> tuple[tuple[int, int] | None, str | None, str | None]:
+    """Open and fully decode an image.
+
+    JPEGs are decoded at reduced DCT scale (``draft``), which still reads the whole stream, so
+    truncation is detected at a fraction of the full decode cost.
+
+    Returns:
+        ``((height, width), None, None)`` when usable, else ``(None, kind, message)``.
+    """
+    path = Path(path)
+    try:
+        size = path.stat().st_size
+    except OSError as err:
+        return None, "image_unreadable", f"{path}: cannot open image ({err.strerror})"
+    if size == 0:
+        return None, "image_empty", f"{path}: zero-byte image file; image skipped"
+    try:
+        with Image.open(path) as im:
+            fmt, (w, h) = im.format, im.size
+            im.verify()
+        if fmt == "JPEG":
+            with open(path, "rb") as f:
+                f.seek(-2, 2)
+                if f.read() != b"\xff\xd9":
+                    return None, "image_truncated", f"{path}: truncated JPEG; image skipped"
+        with Image.open(path) as im:
+            if fmt == "JPEG":
+                im.draft("RGB", (max(w // 8, 1), max(h // 8, 1)))
+            im.load()
+    except UnidentifiedImageError:
+        return None, "image_unreadable", f"{path}: not an image file; image skipped"
+    except OSError as err:
+        kind = "image_truncated" if "truncated" in str(err) else "image_corrupt"
+        return None, kind, f"{path}: corrupt image ({err}); image skipped"
+    except Exception as err:  # PIL raises SyntaxError/ValueError on some broken headers
+        return None, "image_corrupt", f"{path}: corrupt image ({err}); image skipped"
+    if w < MIN_IMAGE_SIZE or h < MIN_IMAGE_SIZE:
+        return None, "image_too_small", f"{path}: image {w}x{h} below {MIN_IMAGE_SIZE} px; skipped"
+    return (h, w), None, None
+
+
+def _parse_row(tokens: list[str]) -> tuple[str | None, np.ndarray | None]:
+    n = len(tokens)
+    if not (n == 5 or (n >= 7 and n % 2 == 1)):
+        return f"{n} columns (expected 5 for a box or 1+2k, k>=3, for a polygon)", None
+    try:
+        vals = np.array([float(t) for t in tokens], np.float64)
+    except ValueError:
+        bad = next(t for t in tokens if not _is_float(t))
+        return f"non-numeric value {bad!r}", None
+    if not np.isfinite(vals).all():
+        return "non-finite value", None
+    if vals[0] != int(vals[0]):
+        return f"non-integer class id {tokens[0]!r}", None
+    return None, vals
+
+
+def _is_float(t: str) -> bool:
+    try:
+        float(t)
+        return True
+    except ValueError:
+        return False
+
+
+def check_rows(
+    label_file: str, lines: list[int], rows: list[list[str]], nc: int
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, list[np.ndarray | None], list[tuple[str, str]]]:
+    """Check tokenised YOLO rows; each bad row gets exactly one issue (its first failure).
+
+    Args:
+        label_file: File name used in the messages.
+        lines: 1-based line number of each row.
+        rows: Whitespace-split tokens of each non-blank line.
+        nc: Number of classes.
+
+    Returns:
+        ``(keep [R] bool, cls [R] int64, boxes [R,4] cxcywh, polygons (R entries, [K,2] or None),
+        issues)``.
+    """
+    issues: list[tuple[str, str]] = []
+    r = len(rows)
+    keep = np.zeros(r, bool)
+    cls = np.full(r, -1, np.int64)
+    boxes = np.zeros((r, 4), np.float32)
+    polys: list[np.ndarray | None] = [None] * r
+    seen: set[tuple] = set()
+    for i, (lineno, tokens) in enumerate(zip(lines, rows)):
+        where = f"{label_file}:{lineno}"
+        problem, vals = _parse_row(tokens)
+        if problem is not None:
+            kind = "label_columns" if "columns" in problem else "label_non_numeric"
+            issues.append((kind, f"{where}: {problem}; row dropped"))
+            continue
+        c, coords = int(vals[0]), vals[1:]
+        if c < 0:
+            issues.append(("label_negative_class", f"{where}: negative class id {c}; row dropped"))
+            continue
+        if c >= nc:
+            issues.append(("label_class_range", f"{where}: class id {c} >= nc={nc}; row dropped"))
+            continue
+        if (coords < -_EPS).any() or (coords > 1 + _EPS).any():
+            bad = coords[(coords < -_EPS) | (coords > 1 + _EPS)][0]
+            issues.append(
+                ("label_out_of_range", f"{where}: coordinate {bad:g} outside [0, 1]; row dropped")
+            )
+            continue
+        coords = np.clip(coords, 0.0, 1.0)
+        if len(coords) == 4:
+            box = coords
+        else:
+            pts = coords.reshape(-1, 2)
+            lo, hi = pts.min(0), pts.max(0)
+            box = np.concatenate([(lo + hi) / 2, hi - lo])
+            polys[i] = pts.astype(np.float32)
+        if box[2] <= 0 or box[3] <= 0:
+            issues.append(("label_zero_area", f"{where}: zero-area box; row dropped"))
+            continue
+        key = tuple(vals.tolist())
+        if key in seen:
+            issues.append(("label_duplicate", f"{where}: duplicate row; row dropped"))
+            continue
+        seen.add(key)
+        keep[i], cls[i], boxes[i] = True, c, box
+    return keep, cls, boxes, polys, issues
