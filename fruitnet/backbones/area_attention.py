@@ -49,7 +49,8 @@ class AAttn(nn.Module):
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         b, _, h, w = x.shape
         n = h * w
-        if n % self.area:
+        # Traced sizes are tensors; the check would freeze into the graph as a constant.
+        if not torch.jit.is_tracing() and n % self.area:
             raise ValueError(f"AAttn: H*W={h}*{w} is not divisible by area={self.area}")
         tokens = self.qkv(x).flatten(2).transpose(1, 2)  # [B, N, 3·all_head_dim]
         groups = b * self.area
