@@ -121,7 +121,10 @@ def make_anchors(
         ``A = Σ H_i·W_i``, levels concatenated in order, row-major within a level.
     """
     ref = feats[0]
-    strides = torch.as_tensor(strides, dtype=ref.dtype, device=ref.device)
+    if isinstance(strides, torch.Tensor):
+        strides = strides.to(ref.device, ref.dtype)
+    else:
+        strides = torch.tensor(strides, dtype=ref.dtype, device=ref.device)
     points, stride_list = [], []
     for i, feat in enumerate(feats):
         h, w = feat.shape[2], feat.shape[3]
