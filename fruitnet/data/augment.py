@@ -11,12 +11,16 @@ that instance masks can follow them; boxes are clipped to the image and dropped 
 
 from __future__ import annotations
 
+import os
 import random
 from typing import Any
 
-import albumentations as A
-import cv2
-import numpy as np
+# albumentations asks PyPI for a newer version at import; robots and CI run offline.
+os.environ.setdefault("NO_ALBUMENTATIONS_UPDATE", "1")
+
+import albumentations as A  # noqa: E402
+import cv2  # noqa: E402
+import numpy as np  # noqa: E402
 
 #: Ultralytics defaults plus the seeds' photometric set (probabilities, 0 = off).
 DEFAULT_AUGMENT: dict[str, float] = {
@@ -152,9 +156,15 @@ def build_transform(hyp: dict, size: int, mosaic: bool, photometric: bool = True
         A Compose taking ``image``, ``bboxes`` (pixel xyxy), ``idx`` and optional ``masks``.
     """
     steps = geometric_transforms(hyp, size, mosaic)
+    geometric = bool(steps)
     if photometric:
         steps += photometric_transforms(hyp)
-    return A.Compose(steps, bbox_params=_bbox_params())
+    return A.Compose(steps, bbox_params=_bbox_params() if geometric else None)
+
+
+def moves_boxes(transform: A.Compose) -> bool:
+    """Whether a pipeline from :func:`build_transform` has geometric steps (takes ``bboxes``)."""
+    return "bboxes" in transform.processors
 
 
 def reseed(transform: A.BaseCompose | A.BasicTransform, rng: np.random.Generator) -> None:

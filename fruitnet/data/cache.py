@@ -14,6 +14,8 @@ import os
 from pathlib import Path
 
 CACHE_VERSION = 1
+#: ``labels/train`` -> ``labels/train.fruitnet-cache.json`` (Ultralytics owns ``.cache``).
+CACHE_SUFFIX = ".fruitnet-cache.json"
 LOGGER = logging.getLogger("fruitnet.data")
 
 

@@ -12,7 +12,7 @@ import numpy as np
 import torch
 from torch.utils.data import Dataset
 
-from fruitnet.data.augment import build_transform, merge_augment, reseed
+from fruitnet.data.augment import build_transform, merge_augment, moves_boxes, reseed
 from fruitnet.data.config import DataConfig
 from fruitnet.data.formats import LabelRecord
 from fruitnet.data.letterbox import letterbox, rect_batch_shapes
@@ -207,6 +207,8 @@ class YoloDataset(Dataset):
 
     def _apply(self, transform, smp: Sample, rng: np.random.Generator) -> Sample:
         reseed(transform, rng)
+        if not moves_boxes(transform):  # photometric only: boxes and masks unchanged
+            return Sample(transform(image=smp.img)["image"], smp.boxes, smp.cls, smp.masks)
         h, w = smp.img.shape[:2]
         boxes = np.clip(smp.boxes, 0, [w, h, w, h])
         ok = (boxes[:, 2] > boxes[:, 0]) & (boxes[:, 3] > boxes[:, 1])
@@ -224,7 +226,8 @@ class YoloDataset(Dataset):
             if masks:  # masks give tight boxes after rotation/shear
                 tight = masks_to_boxes(masks)
                 good = ~np.isnan(tight[:, 0])
-                boxes, kept, masks = tight[good], kept[good], [m for m, g in zip(masks, good) if g]
+                boxes, kept = tight[good], kept[good]
+                masks = [m for m, g in zip(masks, good) if g]
         return Sample(out["image"], boxes, smp.cls[kept], masks)
 
     def _to_item(self, smp: Sample, im_file: str, ori_shape, ratio_pad) -> dict:
@@ -284,7 +287,13 @@ def build_dataset(
     Returns:
         The dataset; its ``report`` lists every skipped image and dropped row.
     """
-    records, report = scan_split(cfg.split(split), cfg.nc, cfg.names, cache=cache)
+    records, report = scan_split(
+        cfg.split(split),
+        cfg.nc,
+        cfg.names,
+        cache=cache,
+        image_roots=[cfg.path, cfg.path / "images"],
+    )
     return YoloDataset(
         records,
         cfg.names,

@@ -153,15 +153,16 @@ def read_coco_json(
 ) -> tuple[list[LabelRecord], list[Issue]]:
     """Read a COCO instances json into records.
 
-    ``file_name`` is resolved against ``image_roots`` (default: the json's folder and its parent),
-    the first existing hit wins. Categories map to ``names`` by name when all names match, else
+    ``file_name`` is resolved against ``image_roots``, then the json's folder, its ``images/``
+    sub-folder, its parent folder and the parent's ``images/``; the first existing hit wins. Categories map to ``names`` by name when all names match, else
     to ``0..nc-1`` in category-id order. Polygons and RLE become polygons; ``iscrowd`` is kept.
 
     Returns:
         One record per image (images without annotations are background) and the issues.
     """
     data = json.loads(Path(json_file).read_text())
-    roots = image_roots or [json_file.parent, json_file.parent.parent]
+    here = Path(json_file).parent
+    roots = [*(image_roots or []), here, here / "images", here.parent, here.parent / "images"]
     cat_map = _coco_category_map(data, names, json_file)
     nc = len(names) if names else len(cat_map)
     per_image: dict[int, list[dict]] = {}

@@ -10,7 +10,7 @@ import os
 from multiprocessing.pool import ThreadPool
 from pathlib import Path
 
-from fruitnet.data.cache import files_hash, load_cache, save_cache
+from fruitnet.data.cache import CACHE_SUFFIX, files_hash, load_cache, save_cache
 from fruitnet.data.config import DataConfigError, image_to_label_path, list_images
 from fruitnet.data.formats import LabelRecord, read_coco_json, read_yolo_label
 from fruitnet.data.validate import ValidationReport, check_image
@@ -77,21 +77,20 @@ def scan_source(
     report = ValidationReport()
     coco = None
     if source.suffix == ".json":
-        coco_records, coco_issues = read_coco_json(
-            source, (image_roots or []) + [source.parent, source.parent.parent], names
-        )
+        coco_records, coco_issues = read_coco_json(source, image_roots, names)
         coco = {r.im_file: r for r in coco_records}
         im_files = list(coco)
         label_files: list[Path | None] = [None] * len(im_files)
         hash_files = [source, *im_files]
-        cache_file = source.with_suffix(".cache")
+        cache_file = source.with_name(source.stem + CACHE_SUFFIX)
     else:
         im_files = [str(p) for p in list_images([source])]
         if not im_files:
             raise DataConfigError(f"no images found in {source}")
         label_files = [image_to_label_path(Path(p)) for p in im_files]
         hash_files = im_files + [str(p) for p in label_files]
-        cache_file = label_files[0].parent.with_suffix(".cache")
+        parent = label_files[0].parent
+        cache_file = parent.with_name(parent.name + CACHE_SUFFIX)
     key = files_hash(hash_files, extra=f"nc={nc}|names={sorted((names or {}).items())}")
     if cache:
         payload = load_cache(cache_file, key)
@@ -112,13 +111,20 @@ def scan_source(
 
 
 def scan_split(
-    sources: list[Path], nc: int, names: dict[int, str] | None = None, cache: bool = True
+    sources: list[Path],
+    nc: int,
+    names: dict[int, str] | None = None,
+    cache: bool = True,
+    image_roots: list[Path] | None = None,
 ) -> tuple[list[LabelRecord], ValidationReport]:
-    """Validate every source of a split; records and reports are concatenated."""
+    """Validate every source of a split; records and reports are concatenated.
+
+    ``image_roots`` are where COCO ``file_name`` values are looked up first (the dataset root).
+    """
     records: list[LabelRecord] = []
     total = ValidationReport()
     for source in sources:
-        recs, rep, _ = scan_source(source, nc, names, cache)
+        recs, rep, _ = scan_source(source, nc, names, cache, image_roots)
         records += recs
         total.counts.update(rep.counts)
         total.messages += rep.messages

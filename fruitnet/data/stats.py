@@ -54,7 +54,13 @@ def split_statistics(
     Returns:
         ``(text, usable image count)``.
     """
-    records, report = scan_split(cfg.split(split), cfg.nc, cfg.names, cache=cache)
+    records, report = scan_split(
+        cfg.split(split),
+        cfg.nc,
+        cfg.names,
+        cache=cache,
+        image_roots=[cfg.path, cfg.path / "images"],
+    )
     text = (
         f"[{split}] " + report.summary(max_messages) + "\n" + format_statistics(records, cfg.names)
     )

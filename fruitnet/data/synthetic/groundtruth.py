@@ -98,12 +98,12 @@ def build_ground_truth(scene: Scene, frame: Frame) -> dict:
         fruit.update(
             {
                 "center_px": _r([u, v]),
-                "radius_px": round(r, 3),
-                "diameter_px": round(2 * r, 3),
-                "diameter_mm": round(f.diameter, 3),
+                "radius_px": round(float(r), 3),
+                "diameter_px": round(float(2 * r), 3),
+                "diameter_mm": round(float(f.diameter), 3),
                 "depth_mm": round(float(f.center[2]), 3),
                 "center_cam_mm": _r(f.center),
-                "ripeness": round(f.ripeness, 4),
+                "ripeness": round(float(f.ripeness), 4),
             }
         )
         fruit.update(_no_calyx())
@@ -130,12 +130,12 @@ def build_ground_truth(scene: Scene, frame: Frame) -> dict:
                 calyx_obj.update(
                     {
                         "center_px": _r([cu, cv_]),
-                        "radius_px": round(CALYX_OUTER * r, 3),
-                        "diameter_px": round(2 * CALYX_OUTER * r, 3),
-                        "diameter_mm": round(CALYX_OUTER * f.diameter, 3),
+                        "radius_px": round(float(CALYX_OUTER * r), 3),
+                        "diameter_px": round(float(2 * CALYX_OUTER * r), 3),
+                        "diameter_mm": round(float(CALYX_OUTER * f.diameter), 3),
                         "depth_mm": round(float(c3[2]), 3),
                         "center_cam_mm": _r(c3),
-                        "ripeness": round(f.ripeness, 4),
+                        "ripeness": round(float(f.ripeness), 4),
                     }
                 )
                 calyx_obj.update(_no_calyx())

@@ -119,7 +119,7 @@ def _fruits(rng: np.random.Generator, cam: Camera, kind: str) -> list[Fruit]:
     n = int(rng.integers(3, 13))
     n_clusters = int(rng.integers(1, 4))
     centres = rng.uniform([0.15, 0.15], [0.85, 0.85], (n_clusters, 2)) * [cam.width, cam.height]
-    cluster_z = rng.uniform(450, 1300, n_clusters)
+    cluster_z = rng.uniform(420, 1150, n_clusters)
     fruits = []
     for _ in range(n):
         k = int(rng.integers(n_clusters))
@@ -154,7 +154,7 @@ def _fruits(rng: np.random.Generator, cam: Camera, kind: str) -> list[Fruit]:
 
 def _leaf(rng: np.random.Generator, cam: Camera, uv: np.ndarray, depth: float) -> Leaf:
     length = cam.fx * rng.uniform(50, 110) / depth
-    width = length * rng.uniform(0.3, 0.5) * rng.uniform(0.5, 1.0)  # tilt foreshortens width
+    width = length * rng.uniform(0.35, 0.55) * rng.uniform(0.6, 1.0)  # tilt foreshortens width
     t = np.linspace(0, 1, 12)
     half = width / 2 * np.sin(np.pi * t) ** 0.8
     xs = np.concatenate([t, t[::-1]]) * length
@@ -163,8 +163,8 @@ def _leaf(rng: np.random.Generator, cam: Camera, uv: np.ndarray, depth: float) -
     rot = np.array([[np.cos(ang), -np.sin(ang)], [np.sin(ang), np.cos(ang)]])
     outline = np.stack([xs, ys], 1) @ rot.T + uv
     midrib = np.array([[0, 0], [length, 0]]) @ rot.T + uv
-    hsv_g = np.array([rng.uniform(0.12, 0.35), rng.uniform(0.35, 0.65), rng.uniform(0.08, 0.25)])
-    return Leaf(outline, depth, hsv_g * rng.uniform(0.7, 1.3), midrib)
+    rgb = np.array([rng.uniform(0.12, 0.35), rng.uniform(0.35, 0.65), rng.uniform(0.08, 0.25)])
+    return Leaf(outline, depth, rgb * rng.uniform(0.7, 1.3), midrib)
 
 
 def _branch(rng: np.random.Generator, cam: Camera, depth: float) -> Branch:
