@@ -147,7 +147,8 @@ class DetectionLoss(nn.Module):
         """Expected ltrb distances (softmax · bin index) → xyxy boxes in grid units."""
         b, a, _ = pred_dist.shape
         probs = pred_dist.view(b, a, 4, self.reg_max).softmax(3)
-        return dist2bbox(probs.matmul(self.proj.to(pred_dist.dtype)), points, xywh=False)
+        dist = probs.matmul(self.proj.to(pred_dist.device, pred_dist.dtype))
+        return dist2bbox(dist, points, xywh=False)
 
     def box_losses(
         self,
