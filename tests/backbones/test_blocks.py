@@ -196,7 +196,10 @@ def test_c2f_faster_ignores_shortcut_and_is_deterministic_in_eval() -> None:
         assert torch.equal(module(x), module(x))
 
 
-@pytest.mark.parametrize(("nc", "expected"), [(80, 2_452_000), (1, 2_305_843)])
+@pytest.mark.parametrize(
+    ("nc", "expected"),
+    [(80, 2_452_000), pytest.param(1, 2_305_843, marks=pytest.mark.slow)],
+)
 def test_yolov8n_with_c2f_faster_matches_reference_count(nc: int, expected: int) -> None:
     """REFERENCE §1: yolov8n with every C2f → C2f-Faster; the rest of the graph is Ultralytics'."""
     tasks = pytest.importorskip("ultralytics.nn.tasks")
