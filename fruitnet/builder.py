@@ -56,7 +56,7 @@ def scale_repeats(n: int, depth: float) -> int:
 
 
 def _scale_from_name(path: Path) -> tuple[Path, str | None]:
-    """``configs/models/yolov8n.yaml`` → (``configs/models/yolov8.yaml``, ``"n"``) if that exists."""
+    """``models/yolov8n.yaml`` → (``models/yolov8.yaml``, ``"n"``): strip the scale letter."""
     match = SCALE_IN_NAME.match(path.stem)
     if not match:
         return path, None
@@ -130,7 +130,9 @@ class _RowBuilder:
             else:
                 raise self.error(index, name, "first argument must be the output channel count")
             if not isinstance(c_out, int) or c_out <= 0:
-                raise self.error(index, name, f"output channels must be a positive int, got {c_out!r}")
+                raise self.error(
+                    index, name, f"output channels must be a positive int, got {c_out!r}"
+                )
             c_out = make_divisible(min(c_out, self.max_ch) * self.width, 8)
             positional = [c_in, c_out, *([n] if spec.repeat_aware else []), *positional]
         elif role == "attention":
@@ -164,7 +166,9 @@ class _RowBuilder:
                 return nn.Sequential(*(spec.cls(*bound.args, **bound.kwargs) for _ in range(n)))
             return spec.cls(*bound.args, **bound.kwargs)
         except (TypeError, ValueError) as err:
-            raise self.error(index, spec.name, f"{err} (arguments {list(bound.arguments)})") from None
+            raise self.error(
+                index, spec.name, f"{err} (arguments {list(bound.arguments)})"
+            ) from None
 
     def _argument_error(self, index, spec, signature, args, kwargs, err) -> ModelConfigError:
         accepted = [p for p in signature.parameters if p not in ("self", "args", "kwargs")]
@@ -295,9 +299,7 @@ def build_model(
             raise ModelConfigError(f"{source}: layer {i}: {err}") from None
         n = scale_repeats(n, depth)
         args = _resolve_arg(args, top) if isinstance(args, list) else dict(args)
-        module, c_out, shown = builder.build(
-            i, spec, f, n, args, lambda x, i=i: channels_of(x, i)
-        )
+        module, c_out, shown = builder.build(i, spec, f, n, args, lambda x, i=i: channels_of(x, i))
         module.i, module.f, module.type = i, f, spec.name
         layers.append(module)
         out_channels.append(c_out)

@@ -14,7 +14,9 @@ from collections.abc import Callable, Sequence
 USER_ERRORS: tuple[type[BaseException], ...] = (ValueError, FileNotFoundError, OSError, KeyError)
 
 
-def run(main: Callable[[Sequence[str] | None], int | None], argv: Sequence[str] | None = None) -> int:
+def run(
+    main: Callable[[Sequence[str] | None], int | None], argv: Sequence[str] | None = None
+) -> int:
     """Call ``main(argv)`` and turn user errors into a one-line message and exit status 2."""
     try:
         return int(main(argv) or 0)

@@ -83,7 +83,11 @@ class DetectionModel(nn.Module):
         outputs: list[Any] = []
         for m in self.model:
             if m.f != -1:
-                x = outputs[m.f] if isinstance(m.f, int) else [x if j == -1 else outputs[j] for j in m.f]
+                x = (
+                    outputs[m.f]
+                    if isinstance(m.f, int)
+                    else [x if j == -1 else outputs[j] for j in m.f]
+                )
             x = m(x)
             outputs.append(x if m.i in self.save else None)
         return x

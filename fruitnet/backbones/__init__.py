@@ -1,7 +1,7 @@
 """Feature blocks; importing this package registers them (Conv, C2f, C3k2, SPPF, C2PSA, ...)."""
 
 from fruitnet.backbones.area_attention import A2C2f, AAttn, ABlock
-from fruitnet.backbones.conv import Concat, Conv, DWConv
+from fruitnet.backbones.conv import Conv, DWConv
 from fruitnet.backbones.csp import C3, Bottleneck, C2f, C3k, C3k2
 from fruitnet.backbones.faster import C2fFaster, DropPath, FasterBlock, PConv
 from fruitnet.backbones.psa import C2PSA, Attention, PSABlock
@@ -19,7 +19,6 @@ __all__ = [
     "C3",
     "C3k",
     "C3k2",
-    "Concat",
     "Conv",
     "DWConv",
     "DropPath",

@@ -80,7 +80,9 @@ def load_checkpoint(path: str | Path, map_location: str | torch.device = "cpu") 
             "Ultralytics/YOLOv5 .pt files can be converted with tools/import_weights.py"
         )
     if int(data.get("version", 0)) > VERSION:
-        raise CheckpointError(f"{path}: checkpoint version {data['version']} is newer than {VERSION}")
+        raise CheckpointError(
+            f"{path}: checkpoint version {data['version']} is newer than {VERSION}"
+        )
     return data
 
 
