@@ -1,0 +1,334 @@
+"""Fruit diameter from a detection box (seed 003, §2.5: "YOLOv5-RACF").
+
+Pipeline: ROI (box plus a margin) → one channel → CLAHE → Gaussian blur → Canny → edge points
+(:mod:`fruitnet.harvest.edges`) → vectorised RANSAC circle → sigmoid-weighted refinement →
+least-squares refit (:mod:`fruitnet.harvest.circlefit`).
+
+Millimetres: ``D_mm = D_px · Z_c / f`` with ``f`` the mean focal length and ``Z_c`` the depth of
+the fruit *centre*. A depth camera sees the surface, which on the line of sight through the centre
+is ``R = D/2`` nearer than the centre; using the surface depth (as the seed does) under-reports the
+diameter by ``D / (2 Z)`` (about 8 % for an 80 mm apple at 0.5 m). With the sphere model every
+valid depth pixel at normalised radius ``ρ = |p - c| / r`` inside the fitted circle gives its own
+estimate (orthographic approximation: surface ``Z = Z_c - R √(1 - ρ²)`` and ``R = r Z_c / f``):
+
+    Z_c = Z(p) / (1 - (r / f) · √(1 - ρ²))
+
+and fruitnet takes their median over ``ρ < depth_radius`` (robust to holes and to leaves in
+front). ``depth_reference="surface"`` keeps the seed's behaviour (median surface depth).
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass, field
+
+import numpy as np
+
+from fruitnet.harvest.camera import Intrinsics, valid_depth
+from fruitnet.harvest.circlefit import ransac_circle, sigmoid_refine
+from fruitnet.harvest.edges import EdgeParams, EdgePoints, extract_edges, mask_edges
+
+__all__ = [
+    "DiameterParams",
+    "DiameterResult",
+    "clip_box",
+    "contour_coverage",
+    "estimate_diameter",
+    "fruit_depth",
+]
+
+
+@dataclass
+class DiameterParams:
+    """Parameters of :func:`estimate_diameter`.
+
+    Attributes:
+        margin: ROI margin around the box, as a fraction of the box side.
+        edges: Edge-extraction parameters.
+        iterations: RANSAC hypotheses (seed: 1000).
+        epsilon: RANSAC inlier band in pixels (``|d - r| < ε``), also the sigmoid's ``ε``.
+        alpha: Sigmoid steepness ``α`` per pixel.
+        refine_rounds: Sigmoid re-weighting rounds.
+        use_normals: Require edge normals to point radially (rejects straight occluder edges).
+        radius_range: Accepted radius as a fraction of the box's longer side ``[lo, hi]``.
+        min_points: Fewest edge points to attempt a fit.
+        min_inlier_ratio: Contour coverage (see ``DiameterResult.inlier_ratio``) below which the
+            fit is invalid.
+        max_score_points: Points used to score hypotheses (all are used for the refit).
+        center_slack: Circle centres may lie this fraction of the box side outside the box.
+        seed: RNG seed (fixed for reproducible results).
+        source: ``"edges"`` (image edges, seed 003) or ``"mask"`` (the contour of the fruit
+            mask when one is passed; its occluder boundaries are rejected by RANSAC like any
+            other outlier).
+        depth_reference: ``"centre"`` (sphere-corrected, default) or ``"surface"`` (seed).
+        depth_radius: Normalised radius of the disc whose depths are used.
+        min_depth_pixels: Fewest valid depth pixels needed for a millimetre value.
+    """
+
+    margin: float = 0.1
+    edges: EdgeParams = field(default_factory=EdgeParams)
+    iterations: int = 1000
+    epsilon: float = 1.5
+    alpha: float = 2.0
+    refine_rounds: int = 3
+    use_normals: bool = True
+    radius_range: tuple[float, float] = (0.2, 0.8)
+    min_points: int = 12
+    min_inlier_ratio: float = 0.25
+    max_score_points: int = 200
+    center_slack: float = 0.25
+    seed: int = 0
+    source: str = "edges"
+    depth_reference: str = "centre"
+    depth_radius: float = 0.7
+    min_depth_pixels: int = 5
+
+
+@dataclass
+class DiameterResult:
+    """Diameter of one fruit.
+
+    Attributes:
+        center_px: Circle centre ``(u, v)`` in image pixels (``None`` if no circle).
+        radius_px: Circle radius in pixels.
+        diameter_px: ``2 · radius_px``.
+        diameter_mm: Diameter in millimetres (``None`` without depth/intrinsics).
+        depth_mm: Depth ``Z`` used for the conversion (fruit centre unless
+            ``depth_reference="surface"``).
+        inlier_ratio: Fraction of the circle's circumference (72 sectors of 5°) holding refined
+            inliers: 1 when the whole contour was seen, about ``1 - occluded arc``.
+        n_points: Edge points found in the ROI.
+        channel: Channel the edges were taken from.
+        valid: True when a plausible circle was fitted.
+        reason: Why the circle is invalid (empty when valid).
+        mm_reason: Why ``diameter_mm`` is missing (empty when present or not asked).
+    """
+
+    center_px: tuple[float, float] | None = None
+    radius_px: float | None = None
+    diameter_px: float | None = None
+    diameter_mm: float | None = None
+    depth_mm: float | None = None
+    inlier_ratio: float = 0.0
+    n_points: int = 0
+    channel: str = ""
+    valid: bool = False
+    reason: str = ""
+    mm_reason: str = ""
+
+    def to_dict(self) -> dict:
+        """JSON-ready mapping."""
+        return asdict(self)
+
+
+def clip_box(box: np.ndarray, shape: tuple[int, ...]) -> tuple[np.ndarray | None, str]:
+    """Check a box against an image shape.
+
+    Returns:
+        ``(box, "")`` with the finite float box, or ``(None, reason)`` when it is malformed, empty
+        or entirely outside the image.
+    """
+    b = np.asarray(box, np.float64).reshape(-1)
+    if b.size != 4 or not np.all(np.isfinite(b)):
+        return None, "box must be 4 finite numbers x1, y1, x2, y2"
+    if b[2] - b[0] < 1 or b[3] - b[1] < 1:
+        return None, "empty box"
+    h, w = shape[:2]
+    if b[2] <= 0 or b[3] <= 0 or b[0] >= w or b[1] >= h:
+        return None, "box outside the image"
+    return b, ""
+
+
+def estimate_diameter(
+    image: np.ndarray,
+    box: np.ndarray,
+    depth: np.ndarray | None = None,
+    intrinsics: Intrinsics | None = None,
+    params: DiameterParams | None = None,
+    mask: np.ndarray | None = None,
+) -> DiameterResult:
+    """Fit the fruit's circular contour inside ``box`` and measure its diameter.
+
+    Args:
+        image: ``[H, W, 3]`` uint8 RGB frame (or ``[H, W]`` grey).
+        box: ``x1, y1, x2, y2`` in image pixels.
+        depth: Optional ``[H, W]`` depth map in mm aligned with ``image`` (0/NaN = hole).
+        intrinsics: Camera intrinsics, needed for millimetres.
+        params: Method parameters.
+        mask: Optional ``[H, W]`` bool visible-fruit mask; restricts the depth pixels used for
+            millimetres to the fruit (see :func:`fruit_depth`), and gives the contour to fit
+            with ``params.source="mask"``.
+
+    Returns:
+        A :class:`DiameterResult`; invalid (with a reason) instead of raising on bad input.
+    """
+    p = params or DiameterParams()
+    b, why = clip_box(box, image.shape)
+    if b is None:
+        return DiameterResult(reason=why)
+    h, w = image.shape[:2]
+    side = max(b[2] - b[0], b[3] - b[1])
+    pad = p.margin * side
+    x1, y1 = int(max(np.floor(b[0] - pad), 0)), int(max(np.floor(b[1] - pad), 0))
+    x2, y2 = int(min(np.ceil(b[2] + pad), w)), int(min(np.ceil(b[3] + pad), h))
+    if x2 - x1 < 4 or y2 - y1 < 4:
+        return DiameterResult(reason="box too small inside the image")
+    use_mask = p.source == "mask" and mask is not None and np.shape(mask)[:2] == (h, w)
+    if use_mask:
+        edges = mask_edges(np.asarray(mask, bool)[y1:y2, x1:x2])
+    else:
+        edges = extract_edges(np.ascontiguousarray(image[y1:y2, x1:x2]), p.edges)
+    result = DiameterResult(n_points=len(edges.points), channel=edges.channel)
+    _fit_circle(result, edges, b, (x1, y1), p)
+    if result.valid and depth is not None:
+        _add_millimetres(result, np.asarray(depth), image.shape[:2], intrinsics, p, mask)
+    return result
+
+
+def _fit_circle(
+    result: DiameterResult,
+    edges: EdgePoints,
+    b: np.ndarray,
+    offset: tuple[int, int],
+    p: DiameterParams,
+) -> None:
+    """RANSAC → sigmoid refinement → plausibility checks, filling ``result`` in place."""
+    n, (x1, y1) = len(edges.points), offset
+    side = max(b[2] - b[0], b[3] - b[1])
+    if n < p.min_points:
+        result.reason = f"too few edge points ({n} < {p.min_points})"
+        return
+    reach = p.center_slack * side  # the centre of a partly hidden fruit can leave its box
+    fit = ransac_circle(
+        edges.points,
+        p.epsilon,
+        p.iterations,
+        (p.radius_range[0] * side, p.radius_range[1] * side),
+        edges.normals if p.use_normals else None,
+        max_score_points=p.max_score_points,
+        center_region=(b[0] - x1 - reach, b[1] - y1 - reach, b[2] - x1 + reach, b[3] - y1 + reach),
+        rng=np.random.default_rng(p.seed),
+    )
+    if fit is None or fit.inliers.sum() < 3:
+        result.reason = "no circle found among the edge points"
+        return
+    # refine on the points near the RANSAC circle (and radially oriented, with normals)
+    diff = edges.points - fit.center
+    d = np.maximum(np.hypot(diff[:, 0], diff[:, 1]), 1e-9)
+    near = np.abs(d - fit.radius) < 4 * p.epsilon
+    if p.use_normals:
+        near &= np.abs((diff * edges.normals).sum(1)) >= 0.8 * d
+    pts = edges.points[near]
+    center, radius, kept = sigmoid_refine(
+        pts, fit.center, fit.radius, p.alpha, p.epsilon, p.refine_rounds
+    )
+    center = center + (x1, y1)
+    result.center_px = (float(center[0]), float(center[1]))
+    result.radius_px = float(radius)
+    result.diameter_px = 2.0 * float(radius)
+    result.inlier_ratio = contour_coverage(pts[kept] + (x1, y1), center)
+    if not (p.radius_range[0] * side <= radius <= p.radius_range[1] * side):
+        result.reason = f"fitted radius {radius:.1f} px implausible for a {side:.0f} px box"
+    elif not (
+        b[0] - reach <= center[0] + 0.5 <= b[2] + reach
+        and b[1] - reach <= center[1] + 0.5 <= b[3] + reach
+    ):
+        result.reason = "fitted circle centre far outside the box"
+    elif result.inlier_ratio < p.min_inlier_ratio:
+        result.reason = (
+            f"too little of the contour supports the circle (inlier ratio "
+            f"{result.inlier_ratio:.2f} < {p.min_inlier_ratio})"
+        )
+    else:
+        result.valid = True
+
+
+def contour_coverage(points: np.ndarray, center: np.ndarray, bins: int = 72) -> float:
+    """Fraction of ``bins`` equal angular sectors around ``center`` holding at least one point."""
+    if not len(points):
+        return 0.0
+    ang = np.arctan2(points[:, 1] - center[1], points[:, 0] - center[0])
+    idx = np.floor((ang + np.pi) / (2 * np.pi) * bins).astype(int) % bins
+    return float(np.unique(idx).size / bins)
+
+
+def fruit_depth(
+    depth: np.ndarray,
+    center: tuple[float, float],
+    radius: float,
+    focal: float | None,
+    reference: str = "centre",
+    depth_radius: float = 0.7,
+    min_pixels: int = 5,
+    mask: np.ndarray | None = None,
+) -> float | None:
+    """Depth of a round fruit from the depth pixels inside its fitted circle.
+
+    Args:
+        depth: ``[H, W]`` depth in mm.
+        center: Circle centre ``(u, v)`` in pixels.
+        radius: Circle radius in pixels.
+        focal: Focal length in pixels (needed for ``reference="centre"``).
+        reference: ``"centre"`` (sphere-corrected centre depth, see the module docstring) or
+            ``"surface"`` (median surface depth).
+        depth_radius: Use pixels with ``ρ = |p - c| / r`` below this.
+        min_pixels: Fewest valid pixels.
+        mask: Optional ``[H, W]`` bool mask of the fruit's visible pixels; depth pixels outside it
+            (leaves in front) are skipped unless fewer than ``min_pixels`` remain.
+
+    Returns:
+        Depth in mm or ``None`` when there are too few valid pixels.
+    """
+    if reference not in ("centre", "surface"):
+        raise ValueError(f"depth reference must be 'centre' or 'surface', got {reference!r}")
+    h, w = depth.shape[:2]
+    reach = radius * depth_radius
+    x1, x2 = max(int(np.floor(center[0] - reach)), 0), min(int(np.ceil(center[0] + reach)) + 1, w)
+    y1, y2 = max(int(np.floor(center[1] - reach)), 0), min(int(np.ceil(center[1] + reach)) + 1, h)
+    if x2 <= x1 or y2 <= y1:
+        return None
+    patch = np.asarray(depth[y1:y2, x1:x2], np.float64)
+    yy, xx = np.mgrid[y1:y2, x1:x2]
+    rho = np.hypot(xx - center[0], yy - center[1]) / max(radius, 1e-9)
+    use = valid_depth(patch) & (rho < depth_radius)
+    if mask is not None:
+        on_fruit = use & np.asarray(mask[y1:y2, x1:x2], bool)
+        if on_fruit.sum() >= min_pixels:
+            use = on_fruit
+    if use.sum() < min_pixels:
+        return None
+    z = patch[use]
+    if reference == "surface":
+        return float(np.median(z))
+    scale = 1.0 - (radius / focal) * np.sqrt(np.clip(1.0 - rho[use] ** 2, 0.0, 1.0))
+    return float(np.median(z / scale))
+
+
+def _add_millimetres(
+    result: DiameterResult,
+    depth: np.ndarray,
+    shape: tuple[int, int],
+    intrinsics: Intrinsics | None,
+    p: DiameterParams,
+    mask: np.ndarray | None,
+) -> None:
+    if intrinsics is None:
+        result.mm_reason = "millimetres need camera intrinsics"
+        return
+    if depth.ndim != 2 or depth.shape != tuple(shape):
+        result.mm_reason = f"depth shape {depth.shape} does not match the image {tuple(shape)}"
+        return
+    z = fruit_depth(
+        depth,
+        result.center_px,
+        result.radius_px,
+        intrinsics.focal,
+        p.depth_reference,
+        p.depth_radius,
+        p.min_depth_pixels,
+        mask if mask is not None and np.shape(mask)[:2] == tuple(shape) else None,
+    )
+    if z is None:
+        result.mm_reason = "no valid depth on the fruit"
+        return
+    result.depth_mm = z
+    result.diameter_mm = result.diameter_px * z / intrinsics.focal

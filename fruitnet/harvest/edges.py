@@ -1,0 +1,190 @@
+"""Edge points of a fruit ROI: channel choice → CLAHE → Gaussian blur → Canny → sub-pixel points.
+
+This is the image half of seed 003's diameter method (§2.5). Two additions over the seed, both
+switchable. The channel: the seed uses grey, but red fruit and green leaves have almost the same
+luminance, so the default ``"multi"`` runs the chain on each of Lab's L*, a* and b* channels and
+pools their edge points (on the synthetic orchard this halves the median diameter error of grey);
+``"auto"`` instead picks the one channel of grey / a* / b* that best separates the box centre from
+its border. And sub-pixel edge positions (parabolic peak of the gradient magnitude along the
+gradient), which remove the half-pixel quantisation of Canny. Canny's thresholds default to a
+percentile of the ROI's own gradient magnitudes, so they adapt to contrast.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+__all__ = ["EdgePoints", "EdgeParams", "extract_edges", "mask_edges", "roi_channel"]
+
+_CHANNELS = ("gray", "lab_a", "lab_b")
+
+
+@dataclass
+class EdgeParams:
+    """Parameters of :func:`extract_edges`.
+
+    Attributes:
+        channel: ``"multi"`` (L*, a*, b* pooled), ``"gray"`` (seed 003), ``"lab_a"``,
+            ``"lab_b"`` or ``"auto"``.
+        clahe_clip: CLAHE clip limit.
+        clahe_tiles: CLAHE tile grid (per side).
+        blur_kernel: Gaussian kernel size (odd).
+        blur_sigma: Gaussian sigma (0: from the kernel size).
+        canny_low: Canny low threshold; ``None`` → ``low_ratio · canny_high``.
+        canny_high: Canny high threshold (L2 Sobel-3 magnitude); ``None`` → the
+            ``high_percentile`` of the ROI's gradient magnitudes, at least ``min_high``.
+        high_percentile: See ``canny_high``.
+        min_high: Floor of the automatic high threshold (keeps flat ROIs edge-free).
+        noise_factor: The automatic high threshold is also at least this times the median
+            gradient magnitude (the noise level of a mostly flat ROI).
+        low_ratio: See ``canny_low``.
+        subpixel: Refine edge positions along the gradient.
+    """
+
+    channel: str = "multi"
+    clahe_clip: float = 2.0
+    clahe_tiles: int = 4
+    blur_kernel: int = 5
+    blur_sigma: float = 0.0
+    canny_low: float | None = None
+    canny_high: float | None = None
+    high_percentile: float = 90.0
+    min_high: float = 40.0
+    noise_factor: float = 3.0
+    low_ratio: float = 0.4
+    subpixel: bool = True
+
+
+@dataclass
+class EdgePoints:
+    """Edge points of one ROI, in ROI pixel coordinates.
+
+    Attributes:
+        points: ``[N, 2]`` float64 ``(x, y)``.
+        normals: ``[N, 2]`` unit gradient directions.
+        channel: The channel used.
+    """
+
+    points: np.ndarray
+    normals: np.ndarray
+    channel: str
+
+
+def roi_channel(roi_rgb: np.ndarray, channel: str = "auto") -> tuple[np.ndarray, str]:
+    """One uint8 channel of an RGB ROI; ``"auto"`` maximises centre-vs-border contrast."""
+    if channel not in (*_CHANNELS, "auto"):
+        raise ValueError(f"channel must be one of {(*_CHANNELS, 'auto')}, got {channel!r}")
+    if roi_rgb.ndim == 2:
+        return roi_rgb.astype(np.uint8), "gray"
+    if channel == "gray":
+        return cv2.cvtColor(roi_rgb, cv2.COLOR_RGB2GRAY), "gray"
+    lab = cv2.cvtColor(roi_rgb, cv2.COLOR_RGB2LAB)
+    if channel == "lab_a":
+        return np.ascontiguousarray(lab[..., 1]), "lab_a"
+    if channel == "lab_b":
+        return np.ascontiguousarray(lab[..., 2]), "lab_b"
+    candidates = {
+        "gray": cv2.cvtColor(roi_rgb, cv2.COLOR_RGB2GRAY),
+        "lab_a": np.ascontiguousarray(lab[..., 1]),
+        "lab_b": np.ascontiguousarray(lab[..., 2]),
+    }
+    h, w = roi_rgb.shape[:2]
+    yy, xx = np.ogrid[:h, :w]
+    rr = ((xx - (w - 1) / 2) / max(w / 2, 1)) ** 2 + ((yy - (h - 1) / 2) / max(h / 2, 1)) ** 2
+    inner, outer = rr < 0.35, rr > 1.0
+    if not inner.any() or not outer.any():
+        return candidates["gray"], "gray"
+    best, best_score = "gray", -1.0
+    for name, img in candidates.items():
+        a, b = img[inner].astype(np.float32), img[outer].astype(np.float32)
+        score = abs(a.mean() - b.mean()) / (np.sqrt(0.5 * (a.var() + b.var())) + 4.0)
+        if score > best_score:
+            best, best_score = name, score
+    return candidates[best], best
+
+
+def extract_edges(roi_rgb: np.ndarray, params: EdgeParams | None = None) -> EdgePoints:
+    """Edge points of an RGB ROI (``[h, w, 3]`` uint8)."""
+    p = params or EdgeParams()
+    if p.channel == "multi" and roi_rgb.ndim == 3:
+        lab = cv2.cvtColor(roi_rgb, cv2.COLOR_RGB2LAB)
+        parts = [_channel_edges(np.ascontiguousarray(lab[..., i]), p) for i in range(3)]
+        pts = np.concatenate([q for q, _ in parts])
+        normals = np.concatenate([n for _, n in parts])
+        # a boundary seen in several channels keeps one point per channel: the repeats act as
+        # votes for it in RANSAC (pooling unique pixels instead makes the fits worse)
+        return EdgePoints(pts, normals, "multi")
+    chan, used = roi_channel(roi_rgb, "auto" if p.channel == "multi" else p.channel)
+    pts, normals = _channel_edges(chan, p)
+    return EdgePoints(pts, normals, used)
+
+
+def _channel_edges(chan: np.ndarray, p: EdgeParams) -> tuple[np.ndarray, np.ndarray]:
+    """CLAHE → blur → Canny on one uint8 channel; points ``[N, 2]`` and unit normals ``[N, 2]``."""
+    h, w = chan.shape
+    tiles = max(1, min(p.clahe_tiles, h // 8, w // 8))
+    clahe = cv2.createCLAHE(clipLimit=p.clahe_clip, tileGridSize=(tiles, tiles))
+    k = p.blur_kernel | 1
+    blur = cv2.GaussianBlur(clahe.apply(chan), (k, k), p.blur_sigma)
+    dx = cv2.Sobel(blur, cv2.CV_16S, 1, 0, ksize=3)
+    dy = cv2.Sobel(blur, cv2.CV_16S, 0, 1, ksize=3)
+    gx, gy = dx.astype(np.float32), dy.astype(np.float32)
+    magnitude = cv2.magnitude(gx, gy)
+    high = p.canny_high
+    if high is None:
+        flat = magnitude.reshape(-1)
+        k = min(int(p.high_percentile / 100 * flat.size), flat.size - 1)
+        part = np.partition(flat, [flat.size // 2, k])
+        high = max(float(part[k]), p.noise_factor * float(part[flat.size // 2]), p.min_high)
+    low = p.low_ratio * high if p.canny_low is None else p.canny_low
+    edges = cv2.Canny(dx, dy, low, high, L2gradient=True)
+    ys, xs = np.nonzero(edges)
+    if len(xs) == 0:
+        return np.zeros((0, 2)), np.zeros((0, 2))
+    ex, ey = gx[ys, xs].astype(np.float64), gy[ys, xs].astype(np.float64)
+    norm = np.maximum(np.hypot(ex, ey), 1e-9)
+    normals = np.stack([ex / norm, ey / norm], axis=1)
+    pts = np.stack([xs, ys], axis=1).astype(np.float64)
+    if p.subpixel:
+        pts = _subpixel(pts, normals, magnitude)
+    return pts, normals
+
+
+def _subpixel(pts: np.ndarray, normals: np.ndarray, magnitude: np.ndarray) -> np.ndarray:
+    """Shift each point to the parabolic peak of the gradient magnitude along its normal."""
+    samples = np.concatenate([pts - normals, pts, pts + normals]).astype(np.float32)
+    vals = cv2.remap(
+        magnitude,
+        samples[:, 0].reshape(1, -1),
+        samples[:, 1].reshape(1, -1),
+        cv2.INTER_LINEAR,
+        borderMode=cv2.BORDER_REPLICATE,
+    ).reshape(3, -1)
+    m0, m1, m2 = vals.astype(np.float64)
+    denom = m0 - 2 * m1 + m2
+    offset = np.where(denom < -1e-9, 0.5 * (m0 - m2) / np.where(denom < -1e-9, denom, -1.0), 0)
+    return pts + np.clip(offset, -0.5, 0.5)[:, None] * normals
+
+
+def mask_edges(mask: np.ndarray) -> EdgePoints:
+    """Boundary points of a bool mask with outward normals, on the mask's pixel-square edge.
+
+    Contour pixels are the outermost pixel centres of the mask, half a pixel inside its edge, so
+    each is pushed half a pixel along its outward normal (from the gradient of the blurred mask).
+    """
+    m = np.ascontiguousarray(mask, np.uint8)
+    if m.shape[0] < 3 or m.shape[1] < 3 or not m.any():
+        return EdgePoints(np.zeros((0, 2)), np.zeros((0, 2)), "mask")
+    contours, _ = cv2.findContours(m, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_NONE)
+    pts = np.concatenate([c.reshape(-1, 2) for c in contours]).astype(np.float64)
+    soft = cv2.GaussianBlur(m.astype(np.float32), (5, 5), 1.0)
+    xs, ys = pts[:, 0].astype(int), pts[:, 1].astype(int)
+    gx = cv2.Sobel(soft, cv2.CV_32F, 1, 0, ksize=3)[ys, xs].astype(np.float64)
+    gy = cv2.Sobel(soft, cv2.CV_32F, 0, 1, ksize=3)[ys, xs].astype(np.float64)
+    norm = np.hypot(gx, gy)
+    keep = norm > 1e-6
+    normals = -np.stack([gx[keep], gy[keep]], axis=1) / norm[keep, None]  # outward
+    return EdgePoints(pts[keep] + 0.5 * normals, normals, "mask")

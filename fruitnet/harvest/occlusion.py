@@ -1,0 +1,307 @@
+"""Occlusion rate of a detected fruit (seed 000, §2.1.2) and calibration of its fusion weights.
+
+Both estimates compare what is visible with a *reference disc*, the fruit's full (amodal) extent:
+the circle fitted by :func:`fruitnet.harvest.diameter.estimate_diameter` (or one passed in), or,
+when no circle can be fitted, the minimum enclosing circle of the fruit pixels. Disc pixels are
+those of the image whose centres lie inside the circle.
+
+Colour estimate (seed eq. 1, ``ρ = min(1, 1 - k P_f / P_circle + α_r1)``): ``P_f`` is the number
+of fruit-coloured disc pixels (HSV inside ``hue_ranges`` with ``S, V`` in range; OpenCV hue is
+0..180), ``P_circle`` the disc's pixel count::
+
+    ρ_colour = clip(1 - k · P_f / P_circle + α_r1, 0, 1)
+
+Mask estimate (seed eq. 2, ``ρ = p0 / (p0 + p1) + α_r2``): ``p1`` counts disc pixels inside the
+instance mask, ``p0`` disc pixels outside it. The seed's deviation factor starts at 0.1, falls as
+ρ grows and turns negative above a threshold; fruitnet reads it as linear in ρ::
+
+    ρ_raw  = p0 / (p0 + p1)
+    ρ_mask = clip(ρ_raw + α_r2 · (pivot - ρ_raw), 0, 1)      (seed: α_r2 = 0.1, pivot = 0.6)
+
+The seed counts against the box, whose corners are never fruit, hence its positive bias term;
+counting against the disc leaves no such bias, so the default here is ``α_r2 = 0`` (set 0.1 for
+the seed's behaviour). Each estimate and the fused value below ``negligible`` (6 %) become
+``negligible_value`` (0.1 %), as in the seed. Fused: ``w_c ρ_colour + w_m ρ_mask`` (0.6 / 0.4),
+or whichever estimate exists; :func:`calibrate_occlusion` grid-searches ``w_c`` like the seed.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import asdict, dataclass, replace
+
+import cv2
+import numpy as np
+
+from fruitnet.harvest.diameter import DiameterParams, clip_box, estimate_diameter
+
+__all__ = [
+    "OcclusionCalibration",
+    "OcclusionParams",
+    "OcclusionResult",
+    "calibrate_occlusion",
+    "enclosing_circle",
+    "fruit_colour_mask",
+    "fuse_occlusion",
+    "occlusion_rate",
+]
+
+RED_HUES = ((0, 15), (165, 180))
+
+
+@dataclass
+class OcclusionParams:
+    """Parameters of :func:`occlusion_rate`.
+
+    Attributes:
+        hue_ranges: Fruit hue intervals (OpenCV hue 0..180, inclusive); red by default, e.g.
+            ``((20, 40),)`` for yellow or ``((35, 85),)`` for green fruit.
+        s_range: Saturation interval.
+        v_range: Value interval.
+        k: Colour correction coefficient ``k``.
+        alpha_r1: Colour correction offset ``α_r1``.
+        alpha_r2: Mask deviation factor ``α_r2`` at ρ = 0 (seed: 0.1).
+        pivot: Occlusion rate at which the mask deviation factor changes sign (seed: 0.6).
+        weights: Fusion weights ``(w_colour, w_mask)``.
+        negligible: Estimates below this are set to ``negligible_value``.
+        negligible_value: See ``negligible``.
+        circle: Reference disc when none is given: ``"fit"`` (RANSAC circle on the mask
+            contour when a mask is given, else on the image edges, falling back to the
+            enclosing circle) or ``"enclosing"``.
+        diameter: Parameters of the circle fit.
+    """
+
+    hue_ranges: tuple[tuple[int, int], ...] = RED_HUES
+    s_range: tuple[int, int] = (50, 255)
+    v_range: tuple[int, int] = (50, 255)
+    k: float = 1.0
+    alpha_r1: float = 0.0
+    alpha_r2: float = 0.0
+    pivot: float = 0.6
+    weights: tuple[float, float] = (0.6, 0.4)
+    negligible: float = 0.06
+    negligible_value: float = 0.001
+    circle: str = "fit"
+    diameter: DiameterParams | None = None
+
+
+@dataclass
+class OcclusionResult:
+    """Occlusion estimates of one fruit.
+
+    Attributes:
+        colour: Colour/circle estimate (``None`` if unavailable).
+        mask: Mask-statistics estimate (``None`` without a mask).
+        fused: Fused value (``None`` if neither estimate exists).
+        circle: Reference disc ``(cx, cy, r)`` in image pixels.
+        circle_source: ``"given"``, ``"mask_fit"``, ``"fit"`` (image edges) or ``"enclosing"``.
+        valid: True when ``fused`` is set.
+        reason: Why an estimate is missing (empty when both are present or not asked).
+    """
+
+    colour: float | None = None
+    mask: float | None = None
+    fused: float | None = None
+    circle: tuple[float, float, float] | None = None
+    circle_source: str = ""
+    valid: bool = False
+    reason: str = ""
+
+    def to_dict(self) -> dict:
+        """JSON-ready mapping."""
+        return asdict(self)
+
+
+def fruit_colour_mask(rgb: np.ndarray, params: OcclusionParams | None = None) -> np.ndarray:
+    """Bool mask of fruit-coloured pixels (HSV thresholds of ``params``) of an RGB image."""
+    p = params or OcclusionParams()
+    hsv = cv2.cvtColor(np.ascontiguousarray(rgb), cv2.COLOR_RGB2HSV)
+    h, s, v = hsv[..., 0], hsv[..., 1], hsv[..., 2]
+    keep = (s >= p.s_range[0]) & (s <= p.s_range[1]) & (v >= p.v_range[0]) & (v <= p.v_range[1])
+    hue = np.zeros(h.shape, bool)
+    for lo, hi in p.hue_ranges:
+        hue |= (h >= lo) & (h <= hi)
+    return keep & hue
+
+
+def _negligible(value: float, p: OcclusionParams) -> float:
+    return p.negligible_value if value < p.negligible else value
+
+
+def fuse_occlusion(
+    colour: float | None, mask: float | None, weights: tuple[float, float] = (0.6, 0.4)
+) -> float | None:
+    """Weighted fusion ``w_c colour + w_m mask`` (weights normalised); a lone estimate passes."""
+    if colour is None:
+        return mask
+    if mask is None:
+        return colour
+    wc, wm = weights
+    return float((wc * colour + wm * mask) / (wc + wm))
+
+
+def occlusion_rate(
+    image: np.ndarray,
+    box: np.ndarray,
+    mask: np.ndarray | None = None,
+    circle: tuple[float, float, float] | None = None,
+    params: OcclusionParams | None = None,
+) -> OcclusionResult:
+    """Colour, mask and fused occlusion rates of the fruit in ``box``.
+
+    Args:
+        image: ``[H, W, 3]`` uint8 RGB frame.
+        box: ``x1, y1, x2, y2`` in image pixels.
+        mask: Optional ``[H, W]`` bool visible-instance mask of this fruit.
+        circle: Optional reference disc ``(cx, cy, r)`` (e.g. from a diameter result).
+        params: Method parameters.
+
+    Returns:
+        An :class:`OcclusionResult` (invalid with a reason on bad input).
+    """
+    p = params or OcclusionParams()
+    b, why = clip_box(box, image.shape)
+    if b is None:
+        return OcclusionResult(reason=why)
+    if image.ndim != 3 or image.shape[2] != 3:
+        return OcclusionResult(reason="occlusion needs an RGB image")
+    if mask is not None and np.asarray(mask).shape[:2] != image.shape[:2]:
+        return OcclusionResult(
+            reason=f"mask shape {np.asarray(mask).shape} does not match the image {image.shape[:2]}"
+        )
+    h, w = image.shape[:2]
+    x1, y1 = int(max(np.floor(b[0]), 0)), int(max(np.floor(b[1]), 0))
+    x2, y2 = int(min(np.ceil(b[2]), w)), int(min(np.ceil(b[3]), h))
+    colour_px = fruit_colour_mask(image[y1:y2, x1:x2], p)
+    source = "given"
+    if circle is None:
+        circle, source = _reference_circle(image, b, colour_px, (x1, y1), mask, p)
+    if circle is None:
+        return OcclusionResult(reason="no reference circle: no fruit edge, colour or mask pixels")
+    cx, cy, r = map(float, circle)
+    if not (np.isfinite([cx, cy, r]).all() and r > 0):
+        return OcclusionResult(reason=f"invalid reference circle {circle}")
+    # disc pixels, on the box ∪ disc window so both counts use one grid
+    wx1, wy1 = int(max(np.floor(min(cx - r, x1)), 0)), int(max(np.floor(min(cy - r, y1)), 0))
+    wx2, wy2 = int(min(np.ceil(max(cx + r, x2)) + 1, w)), int(min(np.ceil(max(cy + r, y2)) + 1, h))
+    yy, xx = np.ogrid[wy1:wy2, wx1:wx2]
+    disc = (xx - cx) ** 2 + (yy - cy) ** 2 <= r * r
+    area = int(disc.sum())
+    result = OcclusionResult(circle=(cx, cy, r), circle_source=source)
+    if area == 0:
+        result.reason = "reference circle lies outside the image"
+        return result
+    reasons = []
+    fruit = fruit_colour_mask(image[wy1:wy2, wx1:wx2], p) & disc
+    n_fruit = int(fruit.sum())
+    if n_fruit == 0:
+        reasons.append("no fruit-coloured pixels in the disc (check hue_ranges)")
+    else:
+        rho = 1.0 - p.k * n_fruit / area + p.alpha_r1
+        result.colour = _negligible(float(np.clip(rho, 0.0, 1.0)), p)
+    if mask is not None:
+        visible = np.asarray(mask[wy1:wy2, wx1:wx2], bool)
+        p1 = int((visible & disc).sum())
+        raw = 1.0 - p1 / area  # p0 / (p0 + p1) with p0 + p1 = disc area
+        rho = raw + p.alpha_r2 * (p.pivot - raw)
+        result.mask = _negligible(float(np.clip(rho, 0.0, 1.0)), p)
+    fused = fuse_occlusion(result.colour, result.mask, p.weights)
+    if fused is not None:
+        result.fused = _negligible(fused, p)
+        result.valid = True
+    result.reason = "; ".join(reasons)
+    return result
+
+
+def _reference_circle(
+    image: np.ndarray,
+    box: np.ndarray,
+    colour_px: np.ndarray,
+    offset: tuple[int, int],
+    mask: np.ndarray | None,
+    p: OcclusionParams,
+) -> tuple[tuple[float, float, float] | None, str]:
+    if p.circle not in ("fit", "enclosing"):
+        raise ValueError(f"OcclusionParams.circle must be 'fit' or 'enclosing', got {p.circle!r}")
+    if p.circle == "fit":
+        base = p.diameter or DiameterParams()
+        tries = [(replace(base, source="mask"), "mask_fit")] if mask is not None else []
+        for params, source in tries + [(replace(base, source="edges"), "fit")]:
+            fit = estimate_diameter(image, box, params=params, mask=mask)
+            if fit.valid:
+                return (*fit.center_px, fit.radius_px), source
+    if mask is not None:
+        x1, y1 = offset
+        pixels = np.asarray(mask, bool)[y1 : y1 + colour_px.shape[0], x1 : x1 + colour_px.shape[1]]
+    else:
+        pixels = colour_px
+    circle = enclosing_circle(pixels)
+    if circle is None:
+        return None, ""
+    return (circle[0] + offset[0], circle[1] + offset[1], circle[2]), "enclosing"
+
+
+def enclosing_circle(pixels: np.ndarray) -> tuple[float, float, float] | None:
+    """``cv2.minEnclosingCircle`` of the largest connected blob of a bool mask (``None`` if empty).
+
+    The radius grows by half a pixel so the circle covers the pixel squares, not their centres.
+    """
+    m = np.asarray(pixels, np.uint8)
+    if not m.any():
+        return None
+    n, labels, stats, _ = cv2.connectedComponentsWithStats(m, connectivity=8)
+    largest = 1 + int(np.argmax(stats[1:, cv2.CC_STAT_AREA]))
+    contours, _ = cv2.findContours(
+        (labels == largest).astype(np.uint8), cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_NONE
+    )
+    (cx, cy), r = cv2.minEnclosingCircle(np.concatenate(contours))
+    return float(cx), float(cy), float(r) + 0.5
+
+
+@dataclass
+class OcclusionCalibration:
+    """Result of :func:`calibrate_occlusion`.
+
+    Attributes:
+        weights: Best ``(w_colour, w_mask)``.
+        rmse: RMSE of the fused value with the best weights.
+        grid: ``[(w_colour, rmse), ...]`` for every weight tried.
+        n_samples: Samples used.
+    """
+
+    weights: tuple[float, float]
+    rmse: float
+    grid: list[tuple[float, float]]
+    n_samples: int
+
+
+def calibrate_occlusion(
+    samples: Sequence[tuple[float, float, float]],
+    step: float = 0.1,
+    params: OcclusionParams | None = None,
+) -> OcclusionCalibration:
+    """Grid-search the fusion weights ``w_c : w_m`` from 0.1:0.9 to 0.9:0.1 (seed 000).
+
+    Args:
+        samples: ``(colour, mask, true_rate)`` triples; the two estimates must both be present.
+        step: Grid step of ``w_c``.
+        params: Supplies the negligible-occlusion rule applied to the fused value.
+
+    Returns:
+        The weights with the lowest RMSE against ``true_rate``.
+
+    Raises:
+        ValueError: when no sample has both estimates.
+    """
+    p = params or OcclusionParams()
+    arr = np.array([s for s in samples if s[0] is not None and s[1] is not None], np.float64)
+    if arr.size == 0:
+        raise ValueError("calibrate_occlusion: need samples with both a colour and a mask estimate")
+    colour, mask, truth = arr.T
+    grid = []
+    for wc in np.round(np.arange(step, 1.0 - step / 2, step), 10):
+        fused = wc * colour + (1.0 - wc) * mask
+        fused = np.where(fused < p.negligible, p.negligible_value, fused)
+        grid.append((float(wc), float(np.sqrt(np.mean((fused - truth) ** 2)))))
+    wc, rmse = min(grid, key=lambda g: g[1])
+    return OcclusionCalibration((wc, round(1.0 - wc, 10)), rmse, grid, len(arr))

@@ -1,0 +1,314 @@
+"""HarvestPipeline: detector → per-fruit diameter, occlusion, position, pose, ripeness, decision.
+
+Example::
+
+    pipe = HarvestPipeline(fruitnet.load("best.pt"), camera=Intrinsics.from_file("camera.json"))
+    for record in pipe(rgb, depth_mm):
+        print(record.to_dict())
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Iterable
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from fruitnet.engine.results import Detections
+from fruitnet.harvest.calyx import box_center, calyx_pose, match_calyces
+from fruitnet.harvest.camera import Intrinsics, box_centre_depth
+from fruitnet.harvest.diameter import DiameterParams, estimate_diameter
+from fruitnet.harvest.occlusion import OcclusionParams, fruit_colour_mask, occlusion_rate
+from fruitnet.harvest.perception import PerceptionParams, decide
+from fruitnet.harvest.ripeness import RipenessParams, colour_ripeness
+from fruitnet.harvest.tracking import IoUTracker, MovingAverage
+from fruitnet.harvest.transforms import HandEye, apply_transform
+
+__all__ = ["STEPS", "FruitRecord", "HarvestPipeline"]
+
+STEPS = ("diameter", "occlusion", "position", "pose", "ripeness", "decision")
+
+
+@dataclass
+class FruitRecord:
+    """Everything the pipeline knows about one fruit in one frame (mm in camera/base frames).
+
+    ``*_avg`` fields are moving averages over the fruit's track (only when tracking).
+    ``notes`` collects the reasons of every step that could not produce its value.
+    """
+
+    box: list[float]
+    class_id: int
+    class_name: str
+    confidence: float
+    track_id: int | None = None
+    center_px: list[float] | None = None
+    diameter_px: float | None = None
+    diameter_mm: float | None = None
+    diameter_inlier_ratio: float | None = None
+    occlusion: float | None = None
+    occlusion_colour: float | None = None
+    occlusion_mask: float | None = None
+    center_cam_mm: list[float] | None = None
+    center_base_mm: list[float] | None = None
+    center_cam_mm_avg: list[float] | None = None
+    diameter_mm_avg: float | None = None
+    calyx_box: list[float] | None = None
+    pose_vector_px: list[float] | None = None
+    pose_angle_deg: float | None = None
+    pose_vector_cam_mm: list[float] | None = None
+    grasp_px: list[list[float]] | None = None
+    grasp_cam_mm: list[list[float]] | None = None
+    grasp_base_mm: list[list[float]] | None = None
+    ripeness: float | None = None
+    ripe_red_rule: bool | None = None
+    mean_rgb: list[float] | None = None
+    decision: str | None = None
+    decision_reason: str = ""
+    notes: list[str] = field(default_factory=list)
+
+    def to_dict(self) -> dict:
+        """JSON-serialisable mapping (plain floats, lists and strings)."""
+        return _plain(asdict(self))
+
+
+def _plain(value):
+    if isinstance(value, dict):
+        return {k: _plain(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple, np.ndarray)):
+        return [_plain(v) for v in value]
+    if isinstance(value, np.generic):
+        return value.item()
+    if isinstance(value, float):
+        return round(value, 4)
+    return value
+
+
+def _is_calyx(name: str) -> bool:
+    return "calyx" in name.lower() or "sepal" in name.lower()
+
+
+class HarvestPipeline:
+    """Run a detector and the harvest post-processors on RGB(-D) frames.
+
+    Args:
+        detector: An object with ``.predict(image) -> Detections`` or a callable returning
+            :class:`~fruitnet.engine.results.Detections`.
+        camera: Intrinsics, or a path to a camera file (needed for mm and 3-D outputs).
+        steps: Subset of :data:`STEPS` to run (default: all).
+        hand_eye: Camera mounting, for base-frame outputs.
+        calyx: Predicate on a class name marking calyx classes (default: name contains
+            "calyx" or "sepal"); those detections are matched to fruits, not reported.
+        track: Link fruits across frames with an IoU tracker and average their 3-D position
+            and diameter over ``window`` frames (seed 003: 10).
+        window: Moving-average window.
+        max_missed: Frames a track survives without a detection.
+        diameter: Diameter parameters.
+        occlusion: Occlusion parameters.
+        ripeness: Ripeness parameters.
+        perception: Decision thresholds.
+    """
+
+    def __init__(
+        self,
+        detector,
+        camera: Intrinsics | str | Path | None = None,
+        *,
+        steps: Iterable[str] | None = None,
+        hand_eye: HandEye | None = None,
+        calyx: Callable[[str], bool] = _is_calyx,
+        track: bool = False,
+        window: int = 10,
+        max_missed: int = 3,
+        diameter: DiameterParams | None = None,
+        occlusion: OcclusionParams | None = None,
+        ripeness: RipenessParams | None = None,
+        perception: PerceptionParams | None = None,
+    ) -> None:
+        self.predict = detector.predict if hasattr(detector, "predict") else detector
+        if not callable(self.predict):
+            raise TypeError("HarvestPipeline: detector needs .predict(image) or to be callable")
+        if isinstance(camera, (str, Path)):
+            camera = Intrinsics.from_file(camera)
+        self.camera = camera
+        self.steps = tuple(STEPS if steps is None else steps)
+        unknown = set(self.steps) - set(STEPS)
+        if unknown:
+            raise ValueError(
+                f"HarvestPipeline: unknown steps {sorted(unknown)}; choose from {list(STEPS)}"
+            )
+        self.hand_eye, self.is_calyx = hand_eye, calyx
+        self.diameter_params = diameter or DiameterParams()
+        self.occlusion_params = occlusion or OcclusionParams()
+        self.ripeness_params = ripeness or RipenessParams()
+        self.perception_params = perception or PerceptionParams()
+        self.tracker = IoUTracker(max_missed=max_missed) if track else None
+        self.position_avg = MovingAverage(window)
+        self.diameter_avg = MovingAverage(window)
+
+    def __call__(
+        self,
+        image: np.ndarray,
+        depth: np.ndarray | None = None,
+        ee_pose: np.ndarray | None = None,
+        exploring: bool = False,
+    ) -> list[FruitRecord]:
+        """Process one frame.
+
+        Args:
+            image: ``[H, W, 3]`` uint8 RGB frame.
+            depth: Optional ``[H, W]`` depth in mm aligned with ``image`` (0/NaN = hole).
+            ee_pose: ``T_base_ee`` for eye-in-hand base-frame outputs.
+            exploring: Passed to :func:`~fruitnet.harvest.perception.decide`.
+
+        Returns:
+            One :class:`FruitRecord` per fruit detection (calyx detections excluded).
+        """
+        dets = self.predict(image)
+        if not isinstance(dets, Detections):
+            raise TypeError(f"detector returned {type(dets).__name__}, expected Detections")
+        return self.process(image, dets, depth, ee_pose, exploring)
+
+    def process(
+        self,
+        image: np.ndarray,
+        dets: Detections,
+        depth: np.ndarray | None = None,
+        ee_pose: np.ndarray | None = None,
+        exploring: bool = False,
+    ) -> list[FruitRecord]:
+        """Run the post-processors on given detections (see :meth:`__call__`)."""
+        if depth is not None and np.asarray(depth).shape[:2] != image.shape[:2]:
+            raise ValueError(
+                f"depth shape {np.asarray(depth).shape} does not match the image {image.shape[:2]}"
+            )
+        names = [dets.names.get(int(c), str(int(c))) for c in dets.classes]
+        calyx_idx = np.array([i for i, n in enumerate(names) if self.is_calyx(n)], np.int64)
+        fruit_idx = np.array([i for i, n in enumerate(names) if not self.is_calyx(n)], np.int64)
+        pairs = {}
+        if "pose" in self.steps and len(calyx_idx):
+            for fi, ci in match_calyces(dets.boxes[fruit_idx], dets.boxes[calyx_idx]):
+                pairs[int(fruit_idx[fi])] = int(calyx_idx[ci])
+        cam_to_base = None if self.hand_eye is None else self.hand_eye.camera_to_base(ee_pose)
+        track_ids = None
+        if self.tracker is not None:
+            track_ids = self.tracker.update(dets.boxes[fruit_idx])
+            self.position_avg.drop(self.tracker.expired)
+            self.diameter_avg.drop(self.tracker.expired)
+        colour = None
+        if depth is not None and dets.masks is None and "diameter" in self.steps:
+            colour = fruit_colour_mask(image, self.occlusion_params)  # keeps leaves off depth
+        records = []
+        for k, i in enumerate(fruit_idx.tolist()):
+            mask = None if dets.masks is None else dets.masks[i]
+            rec = FruitRecord(
+                box=dets.boxes[i].tolist(),
+                class_id=int(dets.classes[i]),
+                class_name=names[i],
+                confidence=float(dets.scores[i]),
+            )
+            if track_ids is not None:
+                rec.track_id = int(track_ids[k])
+            self._fruit(rec, image, depth, mask, colour, cam_to_base, pairs.get(i), dets, exploring)
+            records.append(rec)
+        return records
+
+    def _fruit(
+        self,
+        rec: FruitRecord,
+        image: np.ndarray,
+        depth: np.ndarray | None,
+        mask: np.ndarray | None,
+        colour: np.ndarray | None,
+        cam_to_base: np.ndarray | None,
+        calyx_i: int | None,
+        dets: Detections,
+        exploring: bool,
+    ) -> None:
+        box = np.asarray(rec.box)
+        center = box_center(box)
+        dia = None
+        if "diameter" in self.steps or "occlusion" in self.steps:
+            fruit_px = mask if mask is not None else colour
+            dia = estimate_diameter(
+                image, box, depth, self.camera, self.diameter_params, mask=fruit_px
+            )
+            if dia.valid:
+                center = np.asarray(dia.center_px)
+                if "diameter" in self.steps:
+                    rec.diameter_px, rec.diameter_mm = dia.diameter_px, dia.diameter_mm
+                    rec.diameter_inlier_ratio = dia.inlier_ratio
+            if dia.reason or dia.mm_reason:
+                rec.notes.append(f"diameter: {dia.reason or dia.mm_reason}")
+        rec.center_px = center.tolist()
+        if "occlusion" in self.steps:
+            circle = (*dia.center_px, dia.radius_px) if dia is not None and dia.valid else None
+            occ = occlusion_rate(image, box, mask, circle, self.occlusion_params)
+            rec.occlusion, rec.occlusion_colour, rec.occlusion_mask = (
+                occ.fused,
+                occ.colour,
+                occ.mask,
+            )
+            if occ.reason:
+                rec.notes.append(f"occlusion: {occ.reason}")
+        z = dia.depth_mm if dia is not None and dia.valid else None
+        if "position" in self.steps or "pose" in self.steps:
+            z = z if z is not None else self._centre_depth(depth, box)
+        if "position" in self.steps:
+            self._position(rec, center, z, cam_to_base)
+        if "pose" in self.steps:
+            if calyx_i is None:
+                rec.notes.append("pose: no calyx matched to this fruit")
+            else:
+                pose = calyx_pose(
+                    box,
+                    dets.boxes[calyx_i],
+                    mask,
+                    depth,
+                    self.camera,
+                    cam_to_base,
+                    fruit_center=tuple(center),
+                    fruit_depth_mm=z,
+                )
+                rec.calyx_box = dets.boxes[calyx_i].tolist()
+                rec.pose_vector_px = None if pose.vector_px is None else list(pose.vector_px)
+                rec.pose_angle_deg, rec.pose_vector_cam_mm = pose.angle_deg, pose.vector_cam_mm
+                rec.grasp_px, rec.grasp_cam_mm = pose.grasp_px, pose.grasp_cam_mm
+                rec.grasp_base_mm = pose.grasp_base_mm
+                if pose.reason:
+                    rec.notes.append(f"pose: {pose.reason}")
+        if "ripeness" in self.steps:
+            rip = colour_ripeness(image, box, mask, rec.class_name, self.ripeness_params)
+            rec.ripeness, rec.ripe_red_rule = rip.score, rip.ripe_red_rule
+            rec.mean_rgb = None if rip.mean_rgb is None else list(rip.mean_rgb)
+            if rip.reason:
+                rec.notes.append(f"ripeness: {rip.reason}")
+        if "decision" in self.steps:
+            d = decide(rec.confidence, rec.occlusion, exploring, self.perception_params)
+            rec.decision, rec.decision_reason = d.action.value, d.reason
+
+    def _centre_depth(self, depth: np.ndarray | None, box: np.ndarray) -> float | None:
+        if depth is None or self.camera is None:
+            return None
+        return box_centre_depth(depth, box, self.camera.focal)
+
+    def _position(
+        self, rec: FruitRecord, center: np.ndarray, z: float | None, cam_to_base: np.ndarray | None
+    ) -> None:
+        if self.camera is None:
+            rec.notes.append("position: no camera intrinsics")
+            return
+        if z is None:
+            rec.notes.append("position: no valid depth on the fruit")
+            return
+        cam = self.camera.pixel_to_camera(center, z)
+        rec.center_cam_mm = cam.tolist()
+        if cam_to_base is not None:
+            rec.center_base_mm = apply_transform(cam_to_base, cam).tolist()
+        if rec.track_id is not None:
+            rec.center_cam_mm_avg = self.position_avg.update(rec.track_id, cam).tolist()
+            if rec.diameter_mm is not None:
+                rec.diameter_mm_avg = float(
+                    self.diameter_avg.update(rec.track_id, [rec.diameter_mm])[0]
+                )
