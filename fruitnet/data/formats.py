@@ -154,8 +154,9 @@ def read_coco_json(
     """Read a COCO instances json into records.
 
     ``file_name`` is resolved against ``image_roots``, then the json's folder, its ``images/``
-    sub-folder, its parent folder and the parent's ``images/``; the first existing hit wins. Categories map to ``names`` by name when all names match, else
-    to ``0..nc-1`` in category-id order. Polygons and RLE become polygons; ``iscrowd`` is kept.
+    sub-folder, its parent folder and the parent's ``images/``; the first existing hit wins.
+    Categories map to ``names`` by name when all names match, else to ``0..nc-1`` in
+    category-id order. Polygons and RLE become polygons; ``iscrowd`` is kept.
 
     Returns:
         One record per image (images without annotations are background) and the issues.

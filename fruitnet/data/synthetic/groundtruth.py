@@ -43,7 +43,7 @@ def mask_box(mask: np.ndarray) -> list[int]:
     return [int(xs[0]), int(ys[0]), int(xs[-1]) + 1, int(ys[-1]) + 1]
 
 
-def _r(v, nd: int = 3):
+def _r(v, nd: int = 4):
     return [round(float(x), nd) for x in v]
 
 
