@@ -1,0 +1,88 @@
+"""Diameter of drawn shaded fruit discs, millimetres from sphere depth, and bad input."""
+
+import numpy as np
+import pytest
+
+from fruitnet.harvest.diameter import DiameterParams, contour_coverage, estimate_diameter
+
+from .scenes import make_scene
+
+
+@pytest.mark.parametrize("occluder", [0.0, 0.15, 0.3])
+def test_diameter_px_within_one_percent(occluder):
+    s = make_scene(radius=48.0, occluder_frac=occluder, seed=2)
+    res = estimate_diameter(s.image, s.box)
+    assert res.valid, res.reason
+    assert abs(res.diameter_px - 2 * s.radius) / (2 * s.radius) < 0.01
+    assert np.hypot(res.center_px[0] - s.center[0], res.center_px[1] - s.center[1]) < 0.5
+    # coverage tracks the unoccluded arc
+    hidden_arc = 2 * np.arccos(1 - 2 * occluder) / (2 * np.pi) if occluder else 0.0
+    assert abs(res.inlier_ratio - (1 - hidden_arc)) < 0.12
+
+
+def test_diameter_from_mask_contour():
+    s = make_scene(radius=40.0, occluder_frac=0.3, seed=5)
+    res = estimate_diameter(s.image, s.box, params=DiameterParams(source="mask"), mask=s.visible)
+    assert res.valid and res.channel == "mask"
+    assert abs(res.diameter_px - 2 * s.radius) < 0.6
+
+
+def test_millimetres_use_the_centre_depth(scene):
+    res = estimate_diameter(scene.image, scene.box, scene.depth, scene.camera)
+    assert abs(res.depth_mm - scene.depth_center_mm) / scene.depth_center_mm < 0.01
+    assert abs(res.diameter_mm - scene.diameter_mm) / scene.diameter_mm < 0.02
+    # the seed's surface depth under-reports by about D / (2 Z)
+    surf = estimate_diameter(
+        scene.image, scene.box, scene.depth, scene.camera, DiameterParams(depth_reference="surface")
+    )
+    expected = scene.diameter_mm * (1 - 0.9 * scene.diameter_mm / 2 / scene.depth_center_mm)
+    assert surf.diameter_mm < scene.diameter_mm * 0.95
+    assert abs(surf.diameter_mm - expected) / scene.diameter_mm < 0.03
+
+
+def test_leaf_in_front_does_not_pull_the_depth_with_a_mask():
+    s = make_scene(radius=45.0, occluder_frac=0.6, seed=3)  # leaf covers the centre
+    plain = estimate_diameter(s.image, s.box, s.depth, s.camera)
+    masked = estimate_diameter(s.image, s.box, s.depth, s.camera, mask=s.visible)
+    assert abs(masked.diameter_mm - s.diameter_mm) / s.diameter_mm < 0.02
+    assert abs(plain.diameter_mm - s.diameter_mm) / s.diameter_mm > 0.05
+
+
+def test_reproducible_with_fixed_seed(scene):
+    a = estimate_diameter(scene.image, scene.box)
+    b = estimate_diameter(scene.image, scene.box)
+    assert a.diameter_px == b.diameter_px
+
+
+@pytest.mark.parametrize(
+    ("box", "reason"),
+    [
+        ([10, 10, 10, 40], "empty box"),
+        ([400, 10, 450, 60], "outside"),
+        ([np.nan, 0, 10, 10], "finite"),
+        ([1, 2, 3], "4 finite"),
+    ],
+)
+def test_bad_boxes_are_invalid_with_reason(scene, box, reason):
+    res = estimate_diameter(scene.image, box)
+    assert not res.valid and reason in res.reason and res.diameter_px is None
+
+
+def test_no_edges_and_missing_depth_or_intrinsics(scene):
+    flat = np.full_like(scene.image, 120)
+    res = estimate_diameter(flat, scene.box)
+    assert not res.valid and "edge points" in res.reason and res.diameter_px is None
+    zero = np.zeros_like(scene.depth)
+    res = estimate_diameter(scene.image, scene.box, zero, scene.camera)
+    assert res.valid and res.diameter_mm is None and "no valid depth" in res.mm_reason
+    res = estimate_diameter(scene.image, scene.box, scene.depth, None)
+    assert res.valid and res.diameter_mm is None and "intrinsics" in res.mm_reason
+    res = estimate_diameter(scene.image, scene.box, scene.depth[:10], scene.camera)
+    assert res.diameter_mm is None and "does not match" in res.mm_reason
+
+
+def test_contour_coverage():
+    t = np.linspace(0, np.pi, 500)
+    half = np.stack([np.cos(t), np.sin(t)], 1) * 10
+    assert abs(contour_coverage(half, np.zeros(2)) - 0.5) < 0.03
+    assert contour_coverage(np.zeros((0, 2)), np.zeros(2)) == 0.0

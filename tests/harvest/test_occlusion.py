@@ -1,0 +1,114 @@
+"""Occlusion estimates on drawn scenes, fusion-weight calibration and the decision rule."""
+
+import numpy as np
+import pytest
+
+from fruitnet.harvest.occlusion import (
+    OcclusionParams,
+    calibrate_occlusion,
+    enclosing_circle,
+    fuse_occlusion,
+    occlusion_rate,
+)
+from fruitnet.harvest.perception import Action, decide
+
+from .scenes import make_scene
+
+
+@pytest.mark.parametrize("occluder", [0.2, 0.35, 0.5])
+def test_colour_and_mask_estimates_match_truth(occluder):
+    s = make_scene(radius=45.0, occluder_frac=occluder, seed=1)
+    res = occlusion_rate(s.image, s.box, s.visible)
+    assert res.valid and res.circle_source == "mask_fit"
+    assert abs(res.mask - s.occlusion) < 0.02
+    assert abs(res.colour - s.occlusion) < 0.04
+    assert res.fused == pytest.approx(0.6 * res.colour + 0.4 * res.mask)
+
+
+def test_colour_only_uses_the_image_circle_and_given_circle():
+    s = make_scene(radius=45.0, occluder_frac=0.35, seed=1)
+    res = occlusion_rate(s.image, s.box)
+    assert res.circle_source == "fit" and res.mask is None and res.fused == res.colour
+    assert abs(res.colour - s.occlusion) < 0.04
+    given = occlusion_rate(s.image, s.box, circle=(*s.center, s.radius))
+    assert given.circle_source == "given" and abs(given.colour - s.occlusion) < 0.03
+
+
+def test_hue_ranges_are_parameters():
+    s = make_scene(radius=40.0, colour=(150, 200, 40), occluder_frac=0.0)  # yellow-green, H≈38
+    red = occlusion_rate(s.image, s.box, circle=(*s.center, s.radius))
+    assert red.colour is None and "hue_ranges" in red.reason and not red.valid
+    green = occlusion_rate(
+        s.image, s.box, circle=(*s.center, s.radius), params=OcclusionParams(hue_ranges=((33, 45),))
+    )
+    assert green.colour == pytest.approx(0.001)  # unoccluded: negligible → 0.1 %
+
+
+def test_corrections_and_negligible_rule():
+    s = make_scene(radius=45.0, occluder_frac=0.35, seed=1)
+    base = occlusion_rate(s.image, s.box, s.visible)
+    seed_like = occlusion_rate(
+        s.image, s.box, s.visible, params=OcclusionParams(alpha_r2=0.1, k=0.9, alpha_r1=0.02)
+    )
+    raw = base.mask
+    assert seed_like.mask == pytest.approx(raw + 0.1 * (0.6 - raw))
+    assert seed_like.colour == pytest.approx(1 - 0.9 * (1 - base.colour) + 0.02, abs=1e-9)
+    clean = make_scene(radius=45.0, occluder_frac=0.0)
+    assert occlusion_rate(clean.image, clean.box, clean.visible).fused == 0.001
+
+
+def test_bad_input_is_invalid_with_reason(scene):
+    assert "empty box" in occlusion_rate(scene.image, [5, 5, 5, 50]).reason
+    assert "outside" in occlusion_rate(scene.image, [900, 900, 950, 950]).reason
+    bad_mask = occlusion_rate(scene.image, scene.box, np.ones((4, 4), bool))
+    assert not bad_mask.valid and "mask shape" in bad_mask.reason
+    flat = np.full_like(scene.image, 100)
+    res = occlusion_rate(flat, scene.box)
+    assert not res.valid and res.fused is None and "no reference circle" in res.reason
+
+
+def test_enclosing_circle_and_fusion():
+    m = np.zeros((50, 50), bool)
+    m[10:31, 10:31] = True
+    cx, cy, r = enclosing_circle(m)
+    assert (cx, cy) == pytest.approx((20, 20), abs=0.01) and r == pytest.approx(
+        10 * 2**0.5 + 0.5, abs=0.02
+    )
+    assert enclosing_circle(np.zeros((5, 5), bool)) is None
+    assert fuse_occlusion(0.2, None) == 0.2 and fuse_occlusion(None, 0.3) == 0.3
+    assert fuse_occlusion(0.2, 0.4, (0.5, 0.5)) == pytest.approx(0.3)
+
+
+def test_calibration_finds_the_best_weight():
+    rng = np.random.default_rng(0)
+    truth = rng.uniform(0.1, 0.9, 60)
+    colour = truth + rng.normal(0, 0.15, 60)  # poor
+    mask = truth + rng.normal(0, 0.03, 60)  # good
+    cal = calibrate_occlusion(list(zip(colour, mask, truth)))
+    assert cal.weights == (0.1, 0.9) and len(cal.grid) == 9 and cal.n_samples == 60
+    brute = min(
+        np.sqrt(np.mean((w * colour + (1 - w) * mask - truth) ** 2)) for w in np.arange(1, 10) / 10
+    )
+    assert cal.rmse == pytest.approx(brute)
+    swapped = calibrate_occlusion(list(zip(mask, colour, truth)))
+    assert swapped.weights == (0.9, 0.1)
+    with pytest.raises(ValueError, match="both"):
+        calibrate_occlusion([(None, 0.2, 0.3)])
+
+
+@pytest.mark.parametrize(
+    ("conf", "occ", "exploring", "action"),
+    [
+        (0.9, 0.1, False, Action.HARVEST),
+        (0.5, 0.1, False, Action.EXPLORE),
+        (0.9, 0.5, False, Action.EXPLORE),
+        (0.6, 0.4, False, Action.HARVEST),  # thresholds are strict: < 0.6, > 0.4
+        (0.7, None, False, Action.HARVEST),
+        (0.79, 0.5, True, Action.EXPLORE),
+        (0.8, 0.5, True, Action.STOP),
+    ],
+)
+def test_active_perception_rule(conf, occ, exploring, action):
+    d = decide(conf, occ, exploring)
+    assert d.action is action and d.reason
+    assert d.to_dict()["action"] == action.value

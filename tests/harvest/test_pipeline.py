@@ -1,0 +1,137 @@
+"""HarvestPipeline on a drawn tomato with a fake detector; analyze() and tools/analyze.py."""
+
+import importlib.util
+import json
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pytest
+
+from fruitnet.engine.results import Detections
+from fruitnet.harvest.analyze import analyze
+from fruitnet.harvest.pipeline import HarvestPipeline
+from fruitnet.harvest.transforms import HandEye, rigid_transform
+
+from .scenes import make_scene
+
+NAMES = {0: "tomato_ripe", 1: "calyx"}
+
+
+def tomato(dx: float = 0.0):
+    s = make_scene(radius=45.0, center=(160.3 + dx, 120.6))
+    cx, cy = s.center
+    cv2.circle(s.image, (int(round(cx)), int(round(cy - 25))), 6, (40, 90, 30), -1)
+    return s
+
+
+class FakeDetector:
+    """Returns the scene's fruit box, a calyx box and a far-away second calyx."""
+
+    def __init__(self, scene, jitter=0.0):
+        self.scene, self.jitter, self.calls = scene, jitter, 0
+
+    def predict(self, image):
+        self.calls += 1
+        cx, cy = self.scene.center
+        j = self.jitter * np.sin(self.calls)
+        boxes = [np.add(self.scene.box, j), [cx - 6 + 0.5, cy - 31 + 0.5, cx + 6.5, cy - 18.5]]
+        return Detections(boxes, [0.9, 0.7], [0, 1], NAMES, None, image.shape[:2])
+
+
+def test_one_record_per_fruit_with_everything(tmp_path):
+    s = tomato()
+    t = rigid_transform(np.eye(3), [0.0, 0.0, 1000.0])
+    pipe = HarvestPipeline(
+        FakeDetector(s), s.camera, hand_eye=HandEye("eye_to_hand", cam_to_base=t)
+    )
+    (rec,) = pipe(s.image, s.depth)
+    assert rec.class_name == "tomato_ripe" and rec.calyx_box is not None
+    assert abs(rec.diameter_px - 90) < 1.5 and abs(rec.diameter_mm - 80) < 1.6
+    true_center = s.camera.pixel_to_camera(np.array(s.center), s.depth_center_mm)
+    np.testing.assert_allclose(rec.center_cam_mm, true_center, atol=4.0)
+    np.testing.assert_allclose(rec.center_base_mm, np.add(rec.center_cam_mm, [0, 0, 1000]))
+    assert rec.pose_angle_deg == pytest.approx(90, abs=3)
+    assert len(rec.grasp_px) == 2 and len(rec.grasp_base_mm) == 2
+    assert rec.occlusion is not None and rec.occlusion < 0.1
+    assert rec.ripeness == 1.0 and rec.ripe_red_rule
+    assert rec.decision == "harvest"
+    json.dumps(rec.to_dict())  # plain JSON
+
+
+def test_callable_detector_steps_and_errors():
+    s = tomato()
+    det = FakeDetector(s)
+    pipe = HarvestPipeline(det.predict, steps=["diameter", "decision"])
+    (rec,) = pipe(s.image)
+    assert rec.diameter_px is not None and rec.occlusion is None and rec.diameter_mm is None
+    assert rec.pose_angle_deg is None and rec.decision == "harvest"
+    with pytest.raises(ValueError, match="unknown steps"):
+        HarvestPipeline(det, steps=["diameter", "teleport"])
+    with pytest.raises(TypeError, match="Detections"):
+        HarvestPipeline(lambda im: [])(s.image)
+    with pytest.raises(ValueError, match="depth shape"):
+        HarvestPipeline(det)(s.image, s.depth[:5])
+
+
+def test_missing_camera_and_depth_are_notes_not_numbers():
+    s = tomato()
+    (rec,) = HarvestPipeline(FakeDetector(s))(s.image, s.depth)
+    assert rec.center_cam_mm is None and rec.diameter_mm is None
+    assert any("intrinsics" in n for n in rec.notes)
+    (rec,) = HarvestPipeline(FakeDetector(s), s.camera)(s.image, np.zeros_like(s.depth))
+    assert rec.center_cam_mm is None and any("no valid depth" in n for n in rec.notes)
+
+
+def test_tracking_averages_the_last_n_frames():
+    s = tomato()
+    pipe = HarvestPipeline(
+        FakeDetector(s, jitter=1.5), s.camera, track=True, window=4, steps=["diameter", "position"]
+    )
+    history = []
+    for _ in range(6):
+        (rec,) = pipe(s.image, s.depth)
+        history.append(rec.center_cam_mm)
+        assert rec.track_id == 0
+    np.testing.assert_allclose(rec.center_cam_mm_avg, np.mean(history[-4:], axis=0), atol=1e-9)
+    assert rec.diameter_mm_avg is not None
+
+
+def _load_tool():
+    path = Path(__file__).resolve().parents[2] / "tools" / "analyze.py"
+    spec = importlib.util.spec_from_file_location("analyze_tool", path)
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
+def test_analyze_writes_json_and_preview(tmp_path):
+    s = tomato()
+    src = tmp_path / "img"
+    src.mkdir()
+    cv2.imwrite(str(src / "a.png"), cv2.cvtColor(s.image, cv2.COLOR_RGB2BGR))
+    (tmp_path / "depth").mkdir()
+    cv2.imwrite(str(tmp_path / "depth" / "a.png"), s.depth)
+    (tmp_path / "camera.json").write_text(json.dumps(s.camera.to_dict()))
+    out = tmp_path / "out"
+    results = analyze(FakeDetector(s), src, tmp_path / "depth", tmp_path / "camera.json", out)
+    (recs,) = results.values()
+    assert len(recs) == 1 and recs[0].diameter_mm is not None
+    data = json.loads((out / "a.json").read_text())
+    assert data["fruits"][0]["class_name"] == "tomato_ripe" and data["depth"].endswith("a.png")
+    assert cv2.imread(str(out / "a_harvest.jpg")).shape == s.image.shape
+
+
+@pytest.mark.parametrize("flag", ["--weights", "--source", "--camera", "--depth"])
+def test_tool_missing_files_exit_2_with_one_line(tmp_path, capsys, flag):
+    tool = _load_tool()
+    img = tmp_path / "x.png"
+    cv2.imwrite(str(img), np.zeros((8, 8, 3), np.uint8))
+    weights = tmp_path / "w.pt"
+    weights.write_text("")
+    args = {"--weights": str(weights), "--source": str(img)}
+    args[flag] = str(tmp_path / "missing.file")
+    argv = [v for kv in args.items() for v in kv]
+    assert tool.main(argv) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and "not found" in err and flag in err
