@@ -185,3 +185,24 @@ def test_defaults_and_unknown_key() -> None:
     assert DEFAULT_AUGMENT["hsv_s"] == 0.7 and DEFAULT_AUGMENT["close_mosaic"] == 10
     with pytest.raises(ValueError, match="unknown augmentation key 'mosiac'"):
         merge_augment({"mosiac": 1.0})
+
+
+@pytest.mark.parametrize(
+    "key", ["gaussian_noise", "salt_pepper", "blur", "clahe", "brightness_contrast", "hsv"]
+)
+def test_photometric_set(key: str) -> None:
+    hyp = merge_augment(
+        {**OFF, **({"hsv_h": 0.015, "hsv_s": 0.7, "hsv_v": 0.4} if key == "hsv" else {key: 1.0})}
+    )
+    transform = build_transform(hyp, 64, mosaic=False)
+    assert len(transform.transforms) == 1  # probability 0 leaves the others out
+    img = np.random.default_rng(0).integers(30, 220, (64, 64, 3), dtype=np.uint8)
+    img[16:48, 16:48] = (200, 40, 40)
+    outs = []
+    for _ in range(2):
+        reseed(transform, np.random.default_rng(5))
+        outs.append(transform(image=img)["image"])
+    assert outs[0].dtype == np.uint8 and outs[0].shape == img.shape
+    assert not np.array_equal(outs[0], img)
+    np.testing.assert_array_equal(outs[0], outs[1])  # reseeded -> identical
+    assert len(build_transform(merge_augment(OFF), 64, mosaic=False).transforms) == 0

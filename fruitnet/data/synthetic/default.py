@@ -8,7 +8,7 @@ from pathlib import Path
 
 import yaml
 
-from fruitnet.data.synthetic.writer import GENERATOR_VERSION, generate_dataset
+from fruitnet.data.synthetic.writer import GENERATOR_REVISION, generate_dataset
 
 DEFAULT_SPEC = {"train": 400, "val": 100, "imgsz": 320, "seed": 0}
 
@@ -23,7 +23,7 @@ def _complete(folder: Path, spec: dict, kind: str) -> bool:
         meta = yaml.safe_load((folder / "data.yaml").read_text())["synthetic"]
     except (OSError, yaml.YAMLError, KeyError, TypeError):
         return False
-    if meta.get("kind") != kind or meta.get("version") != GENERATOR_VERSION:
+    if meta.get("kind") != kind or meta.get("revision") != GENERATOR_REVISION:
         return False
     for split in ("train", "val"):
         n = spec[split]
@@ -47,7 +47,7 @@ def ensure_default_dataset(root: str | os.PathLike | None = None, kind: str = "a
         ``<root>/orchard-<kind>-v1/data.yaml``.
     """
     root = Path(root) if root is not None else fruitnet_home() / "datasets"
-    target = root / f"orchard-{kind}-v{GENERATOR_VERSION}"
+    target = root / f"orchard-{kind}-v1"
     if _complete(target, DEFAULT_SPEC, kind):
         return target / "data.yaml"
     root.mkdir(parents=True, exist_ok=True)

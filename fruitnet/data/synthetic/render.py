@@ -82,20 +82,29 @@ def _poly_mask(points: np.ndarray, win: tuple[int, int, int, int], thickness: in
 
 
 def background(scene: Scene) -> np.ndarray:
-    """Sky/foliage gradient with blurred foliage blobs and trunks (float RGB 0..1)."""
+    """Sky/foliage gradient with blurred foliage blobs and trunks (float RGB 0..1).
+
+    Drawn at a quarter of the resolution and blurred there, then upsampled: it is out of focus
+    anyway, and this keeps the cost independent of clutter detail.
+    """
     cam, rng = scene.camera, np.random.default_rng(scene.background_seed)
-    h, w = cam.height, cam.width
+    H, W = cam.height, cam.width
+    h, w = max(H // 4, 8), max(W // 4, 8)
     horizon = rng.uniform(0.1, 0.5)
     t = np.linspace(0, 1, h, dtype=np.float32)[:, None]
     sky = np.array(rng.uniform([0.55, 0.7, 0.8], [0.8, 0.9, 1.0]), np.float32)
     ground = np.array(rng.uniform([0.2, 0.3, 0.1], [0.35, 0.45, 0.2]), np.float32)
     a = np.clip((t - horizon) / 0.2 + 0.5, 0, 1)[..., None]
-    img = np.broadcast_to((1 - a) * sky + a * ground, (h, w, 3)).copy()
+    img = np.ascontiguousarray(np.broadcast_to((1 - a) * sky + a * ground, (h, w, 3)))
     for _ in range(int(rng.integers(1, 4))):  # distant trunks
-        x = int(rng.uniform(0, w))
-        tw = max(int(rng.uniform(0.02, 0.06) * w), 1)
+        x = rng.uniform(0, w)
+        tw = max(rng.uniform(0.02, 0.06) * w, 1.0)
         cv2.rectangle(
-            img, (x, int(horizon * h)), (x + tw, h), rng.uniform(0.15, 0.3, 3).tolist(), -1
+            img,
+            (int(x), int(horizon * h)),
+            (int(x + tw), h),
+            rng.uniform(0.15, 0.3, 3).tolist(),
+            -1,
         )
     n = int(rng.integers(40, 90))
     centres = rng.uniform(0, 1, (n, 2)) * [w, h]
@@ -112,7 +121,8 @@ def background(scene: Scene) -> np.ndarray:
             col.tolist(),
             -1,
         )
-    return cv2.GaussianBlur(img, (0, 0), sigmaX=max(w / 100, 1.0))
+    img = cv2.GaussianBlur(img, (0, 0), sigmaX=max(w / 100, 0.6))
+    return cv2.resize(img, (W, H), interpolation=cv2.INTER_LINEAR)
 
 
 def _fruit(canvas: Canvas, scene: Scene, f: Fruit, obj: int, frame: Frame) -> None:
@@ -224,16 +234,15 @@ def render(scene: Scene) -> Frame:
     base += len(scene.leaves)
     for j, br in enumerate(scene.branches):
         _branch(canvas, scene, br, base + j)
-    img = canvas.img * scene.exposure * scene.tint
-    img = np.clip(img * 255.0, 0, 255)
+    gain = (scene.exposure * scene.tint * 255.0).astype(np.float32)
+    img = canvas.img * gain
     if scene.blur_sigma:
         img = cv2.GaussianBlur(img, (0, 0), scene.blur_sigma)
     if scene.noise_std:
-        noise = np.random.default_rng(scene.background_seed + 1).normal(
-            0, scene.noise_std, img.shape
-        )
-        img = img + noise.astype(np.float32)
-    frame.image = np.clip(img + 0.5, 0, 255).astype(np.uint8)
+        noise_rng = np.random.default_rng(scene.background_seed + 1)
+        img += noise_rng.standard_normal(img.shape, dtype=np.float32) * np.float32(scene.noise_std)
+    img += 0.5
+    frame.image = np.clip(img, 0, 255, out=img).astype(np.uint8)
     frame.depth = np.clip(np.round(canvas.z), 0, 65535).astype(np.uint16)
     frame.ids = canvas.ids
     return frame

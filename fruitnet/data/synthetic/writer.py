@@ -24,7 +24,9 @@ from fruitnet.data.synthetic.render import render
 from fruitnet.data.synthetic.scene import CLASSES, sample_scene
 
 SPLIT_CODES = {"train": 0, "val": 1, "test": 2}
-GENERATOR_VERSION = 1
+#: Bumped whenever the rendered output changes; a cached default dataset of another revision
+#: is regenerated.
+GENERATOR_REVISION = 2
 
 
 def render_scene(
@@ -101,7 +103,7 @@ def generate_dataset(
     counts = {"train": train, "val": val, "test": test}
     tasks = []
     for split, n in counts.items():
-        if n <= 0:
+        if n <= 0 and split == "test":
             continue
         for sub in ("images", "labels", "depth", "gt"):
             (out / sub / split).mkdir(parents=True, exist_ok=True)
@@ -115,7 +117,9 @@ def generate_dataset(
             _write_one(t)
     cam = Camera.for_size(imgsz)
     (out / "camera.json").write_text(json.dumps(cam.to_dict(), indent=2))
-    data = {"path": ".", "train": "images/train", "val": "images/val"}
+    # No ``path`` key: the root is the YAML's folder for fruitnet and for Ultralytics alike
+    # (Ultralytics resolves a relative ``path`` against its datasets dir, not the YAML).
+    data = {"train": "images/train", "val": "images/val"}
     if test > 0:
         data["test"] = "images/test"
     data["names"] = dict(enumerate(CLASSES[kind]))
@@ -124,7 +128,7 @@ def generate_dataset(
         "seed": seed,
         "imgsz": imgsz,
         "counts": counts,
-        "version": GENERATOR_VERSION,
+        "revision": GENERATOR_REVISION,
     }
     yaml_path = out / "data.yaml"
     yaml_path.write_text(yaml.safe_dump(data, sort_keys=False))
