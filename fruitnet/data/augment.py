@@ -104,6 +104,7 @@ def _affine(hyp: dict, translate: float) -> A.BasicTransform:
         border_mode=cv2.BORDER_CONSTANT,
         fill=PAD_VALUE,
         fill_mask=0,
+        keep_ratio=True,  # one isotropic scale, as Ultralytics (a tuple alone samples x and y)
         p=1.0,
     )
 

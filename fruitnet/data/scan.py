@@ -77,7 +77,10 @@ def scan_source(
     report = ValidationReport()
     coco = None
     if source.suffix == ".json":
-        coco_records, coco_issues = read_coco_json(source, image_roots, names)
+        try:
+            coco_records, coco_issues = read_coco_json(source, image_roots, names)
+        except (ValueError, KeyError, TypeError) as err:
+            raise DataConfigError(f"{source}: invalid COCO json ({err!s:.200})") from None
         coco = {r.im_file: r for r in coco_records}
         im_files = list(coco)
         label_files: list[Path | None] = [None] * len(im_files)

@@ -19,7 +19,13 @@ label_zero_area        box (or polygon) width or height of 0                    
 label_duplicate        the same row again in one file                              row dropped
 label_missing          no label file: a background image (valid, informational)    kept
 label_empty            empty label file: a background image (valid)                kept
+label_unreadable       label file that cannot be read/decoded                      no labels
+image_size_mismatch    COCO width/height differ from the file (file size is used)  kept
 =====================  ==========================================================  ===========
+
+Damage inside JPEG entropy-coded data that libjpeg conceals (it decodes with a warning and fills
+grey) cannot be detected by decoding; broken headers, broken streams and truncation (a missing
+end-of-image marker) are.
 """
 
 from __future__ import annotations
@@ -33,6 +39,7 @@ from PIL import Image, UnidentifiedImageError
 
 #: Kinds that are informational (valid data), not problems.
 INFO_KINDS = ("label_missing", "label_empty")
+
 MIN_IMAGE_SIZE = 10
 _EPS = 1e-6
 
