@@ -203,11 +203,11 @@ def _match(data: CocoArrays, det: np.ndarray, rank: np.ndarray, gt_ign: np.ndarr
     """Greedy matching of the kept detections ``det`` (grouped, by rank) to the GT.
 
     Returns:
-        ``[len(det), A, T]`` int64 index of the matched GT, or -1.
+        ``[3, n_matches]``: detection position in ``det``, row ``a * T + t``, matched GT index.
     """
     n_g, n_img = len(data.gt_image), data.n_images
     n_a, n_t = len(AREA_RANGES), len(IOU_THRESHOLDS)
-    match = np.full((len(det), n_a, n_t), -1, dtype=np.int64)
+    found = [np.zeros((3, 0), dtype=np.int64)]
     g_order = np.argsort(data.gt_cat * n_img + data.gt_image, kind="stable")
     g_key = (data.gt_cat * n_img + data.gt_image)[g_order]
     d_key = data.dt_cat[det] * n_img + data.dt_image[det]
@@ -219,7 +219,7 @@ def _match(data: CocoArrays, det: np.ndarray, rank: np.ndarray, gt_ign: np.ndarr
     cand = iou >= min(IOU_THRESHOLDS[0], 1 - 1e-10)  # no other pair can ever match
     pair_d, pair_g, iou = pair_d[cand], pair_g[cand], iou[cand]
     if not len(pair_d):
-        return match
+        return found[0]
     # One padded row of candidate GTs (in GT order) per detection, rows sorted by rank.
     rows_d, first, n_cand = np.unique(pair_d, return_index=True, return_counts=True)
     by_rank = np.argsort(rank[rows_d], kind="stable")
@@ -237,7 +237,6 @@ def _match(data: CocoArrays, det: np.ndarray, rank: np.ndarray, gt_ign: np.ndarr
     # < 0.5), so the best regular GT wins, else the best ignored one; ties go to the later GT.
     key = np.where(gt_ign[cand_g], cand_iou[:, :, None] * 0.0625, cand_iou[:, :, None])
     used = np.zeros((n_g + 2, n_a, n_t), dtype=bool)
-    a_idx, t_idx = np.arange(n_a)[:, None], np.arange(n_t)
     bounds = np.flatnonzero(np.diff(rank[rows_d], prepend=-1, append=-1))
     for lo_r, hi_r in zip(bounds[:-1], bounds[1:]):
         k = int(n_cand[lo_r:hi_r].max())
@@ -248,10 +247,11 @@ def _match(data: CocoArrays, det: np.ndarray, rank: np.ndarray, gt_ign: np.ndarr
             score = np.where(ok, key[lo_r:hi_r, :k, :, None], -1.0)
             best = k - 1 - np.argmax(score[:, ::-1], axis=1)
             has = ok.any(axis=1)
-        row = np.arange(hi_r - lo_r)[:, None, None]
-        match[rows_d[lo_r:hi_r]] = np.where(has, cand_g[lo_r:hi_r][row, best], -1)
-        used[np.where(has, write_g[lo_r:hi_r][row, best], n_g + 1), a_idx, t_idx] = True
-    return match
+        r_i, a_i, t_i = np.nonzero(has)
+        b_i = best[r_i, a_i, t_i]
+        found.append(np.stack([rows_d[lo_r + r_i], a_i * n_t + t_i, cand_g[lo_r + r_i, b_i]]))
+        used[write_g[lo_r + r_i, b_i], a_i, t_i] = True
+    return np.concatenate(found, axis=1)
 
 
 def _recall_needs(npig: np.ndarray) -> np.ndarray:
@@ -276,8 +276,7 @@ def _accumulate(
     n_k, n_a, n_t = len(data.cat_ids), len(AREA_RANGES), len(IOU_THRESHOLDS)
     n_rows, n_d = n_a * n_t, len(det)
     npig = np.stack([np.bincount(data.gt_cat[~gt_ign[:, a]], minlength=n_k) for a in range(n_a)], 1)
-    flat = np.flatnonzero(match >= 0)
-    m_gt, d_i, row_i = match.ravel()[flat], flat // n_rows, flat % n_rows
+    d_i, row_i, m_gt = match
     to_ign = gt_ign[m_gt, row_i // n_t]  # matched to a crowd / out-of-range GT: ignored
     eff = data.gt_id[m_gt] != 0  # pycocotools reads a match to GT id 0 as no match
     tp_flag = np.zeros((n_rows, n_d), dtype=bool)

@@ -245,6 +245,7 @@ class DetectionMetrics:
         self._preds: list[tuple[np.ndarray, np.ndarray, np.ndarray]] = []
         self._gts: list[tuple[np.ndarray, np.ndarray]] = []
         self.image_ids: list[Any] = []
+        self._seen: set = set()
         nc = len(self.class_ids)
         self.confusion_matrix = np.zeros((nc + 1, nc + 1), dtype=np.int64)
 
@@ -285,7 +286,7 @@ class DetectionMetrics:
                 f"{len(g_boxes)} gt boxes, {len(g_classes)} gt classes: lengths must agree"
             )
         image_id = len(self.image_ids) if image_id is None else image_id
-        if image_id in self.image_ids:
+        if image_id in self._seen:
             raise ValueError(f"update: image_id {image_id!r} was already added")
         order = np.argsort(-scores, kind="stable")
         boxes, scores, classes = boxes[order], scores[order], self._index(classes[order], "pred")
@@ -297,6 +298,7 @@ class DetectionMetrics:
         self._preds.append((boxes, scores, classes))
         self._gts.append((g_boxes, g_classes))
         self.image_ids.append(image_id)
+        self._seen.add(image_id)
 
     def _stacked(self) -> dict[str, np.ndarray]:
         """All images concatenated: ``x1, y1, x2, y2`` boxes, class indices, image indices."""
