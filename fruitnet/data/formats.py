@@ -73,7 +73,7 @@ class LabelRecord:
 
 def _tokenise(label_file: Path) -> tuple[list[int], list[list[str]]]:
     lines, rows = [], []
-    for lineno, line in enumerate(label_file.read_text().splitlines(), start=1):
+    for lineno, line in enumerate(label_file.read_text(encoding="utf-8-sig").splitlines(), start=1):
         tokens = line.split()
         if tokens:
             lines.append(lineno)

@@ -41,6 +41,7 @@ from PIL import Image, UnidentifiedImageError
 INFO_KINDS = ("label_missing", "label_empty")
 
 MIN_IMAGE_SIZE = 10
+_EXIF_ORIENTATION = 0x0112
 _EPS = 1e-6
 
 
@@ -133,9 +134,12 @@ def check_image(path: str | Path) -> tuple[tuple[int, int] | None, str | None, s
                 if f.read() != b"\xff\xd9":
                     return None, "image_truncated", f"{path}: truncated JPEG; image skipped"
         with Image.open(path) as im:
+            rotated = im.getexif().get(_EXIF_ORIENTATION) in (5, 6, 7, 8)
             if fmt == "JPEG":
                 im.draft("RGB", (max(w // 8, 1), max(h // 8, 1)))
             im.load()
+        if rotated:  # OpenCV, which the loader uses, applies the EXIF rotation
+            w, h = h, w
     except UnidentifiedImageError:
         return None, "image_unreadable", f"{path}: not an image file; image skipped"
     except OSError as err:

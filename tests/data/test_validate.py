@@ -149,3 +149,15 @@ def test_check_dataset_cli(bad_dataset: Path, tmp_path: Path, capsys) -> None:
     (tmp_path / "bad.yaml").write_text("train: [unclosed\n")
     rc, out, err = _run_check(capsys, str(tmp_path / "bad.yaml"))
     assert rc == 2 and "invalid YAML" in err and "Traceback" not in err
+
+
+def test_exif_rotation_gives_displayed_shape(tmp_path: Path) -> None:
+    from PIL import Image
+
+    from fruitnet.data.validate import check_image
+
+    im = Image.fromarray(np.zeros((40, 80, 3), np.uint8))
+    exif = im.getexif()
+    exif[0x0112] = 6  # rotate 90°: OpenCV loads it as 80 x 40
+    im.save(tmp_path / "rot.jpg", exif=exif)
+    assert check_image(tmp_path / "rot.jpg") == ((80, 40), None, None)
