@@ -33,11 +33,17 @@ def main(argv: list[str] | None = None) -> int:
     import fruitnet
     from fruitnet.harvest.analyze import analyze
 
-    if not hasattr(fruitnet, "load"):
-        print("analyze: this fruitnet has no fruitnet.load(weights)", file=sys.stderr)
+    try:
+        load = fruitnet.load
+    except (AttributeError, ImportError) as err:
+        print(f"analyze: fruitnet.load is not available ({err})", file=sys.stderr)
         return 2
     try:
-        predictor = fruitnet.load(args.weights)
+        predictor = load(args.weights)
+    except Exception as err:  # any loader failure: report it in one line, no traceback
+        print(f"analyze: cannot load weights {args.weights}: {err}", file=sys.stderr)
+        return 2
+    try:
         results = analyze(predictor, args.source, args.depth, args.camera, args.out)
     except (FileNotFoundError, ValueError) as err:
         print(f"analyze: {err}", file=sys.stderr)

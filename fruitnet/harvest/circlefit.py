@@ -80,6 +80,8 @@ def ransac_circle(
     max_score_points: int = 400,
     center_region: tuple[float, float, float, float] | None = None,
     rng: np.random.Generator | None = None,
+    signed: bool = False,
+    max_outside: float | None = None,
 ) -> CircleFit | None:
     """RANSAC circle with every hypothesis scored at once (no per-hypothesis Python loop).
 
@@ -96,6 +98,13 @@ def ransac_circle(
             the inlier mask of the winner is computed on all points.
         center_region: Optional ``x1, y1, x2, y2``; hypotheses centred outside are discarded.
         rng: Random generator (default: seeded 0, so results are reproducible).
+        signed: ``normals`` point *outwards* (a mask contour): a supporting point's normal must
+            point away from the centre. This rejects the concave arcs a mask gets where another
+            round fruit hides it, which unsigned normals would accept.
+        max_outside: When set, hypotheses leaving more than this fraction of the points farther
+            than ``r + ε`` from their centre are discarded. For the contour of a visible mask,
+            which must lie inside the fruit's disc, this rejects the small circles a leaf's
+            convex edge and a stretch of fruit contour can make.
 
     Returns:
         The best :class:`CircleFit`, or ``None`` when there are fewer than 3 points or no valid
@@ -119,10 +128,17 @@ def ransac_circle(
     centers, radii = centers[ok], radii[ok]
     step = max(1, int(np.ceil(n / max_score_points)))
     sub_normals = None if normals is None else normals[::step]
-    score = _support(pts[::step], centers, radii, epsilon, sub_normals, normal_cos).sum(1)
+    support, outside = _support(
+        pts[::step], centers, radii, epsilon, sub_normals, normal_cos, signed, with_outside=True
+    )
+    score = support.sum(1)
+    if max_outside is not None:
+        score = np.where(outside.mean(1) <= max_outside, score, -1)
+        if score.max() < 0:
+            return None
     best = int(np.argmax(score))
     inliers = _support(
-        pts, centers[best : best + 1], radii[best : best + 1], epsilon, normals, normal_cos
+        pts, centers[best : best + 1], radii[best : best + 1], epsilon, normals, normal_cos, signed
     )[0]
     return CircleFit(centers[best].copy(), float(radii[best]), inliers, int(score[best]))
 
@@ -134,8 +150,12 @@ def _support(
     epsilon: float,
     normals: np.ndarray | None,
     normal_cos: float,
-) -> np.ndarray:
+    signed: bool = False,
+    with_outside: bool = False,
+) -> np.ndarray | tuple[np.ndarray, np.ndarray]:
     """Bool ``[H, N]``: point ``n`` lies within ``ε`` of circle ``h`` (and is radially oriented).
+
+    With ``with_outside`` also returns the bool ``[H, N]`` of points beyond ``r + ε``.
 
     Squared distances come from one matrix product (``|p|² - 2 c·p + |c|²``) and the tests are
     done on squares, so no square root is taken over the ``[H, N]`` grid. Coordinates are taken
@@ -152,6 +172,10 @@ def _support(
         nrm = np.asarray(normals, np.float32)
         dot = (p * nrm).sum(1)[None, :] - c @ nrm.T  # (p - c) · n
         near &= dot * dot >= np.float32(normal_cos**2) * d2
+        if signed:
+            near &= dot > 0
+    if with_outside:
+        return near, d2 >= hi[:, None]
     return near
 
 

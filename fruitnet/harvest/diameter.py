@@ -59,6 +59,11 @@ class DiameterParams:
         source: ``"edges"`` (image edges, seed 003) or ``"mask"`` (the contour of the fruit
             mask when one is passed; its occluder boundaries are rejected by RANSAC like any
             other outlier).
+        mask_outside: With ``source="mask"``, the largest fraction of the mask contour allowed
+            outside a candidate circle (a visible mask lies inside its fruit's disc).
+        mask_radius_max: ``radius_range`` upper bound for mask contours.
+        mask_center_slack: ``center_slack`` for mask contours.
+        mask_min_inlier_ratio: ``min_inlier_ratio`` for mask contours.
         depth_reference: ``"centre"`` (sphere-corrected, default) or ``"surface"`` (seed).
         depth_radius: Normalised radius of the disc whose depths are used.
         min_depth_pixels: Fewest valid depth pixels needed for a millimetre value.
@@ -78,6 +83,10 @@ class DiameterParams:
     center_slack: float = 0.25
     seed: int = 0
     source: str = "edges"
+    mask_outside: float = 0.05
+    mask_radius_max: float = 1.2
+    mask_center_slack: float = 0.75
+    mask_min_inlier_ratio: float = 0.1
     depth_reference: str = "centre"
     depth_radius: float = 0.7
     min_depth_pixels: int = 5
@@ -197,16 +206,26 @@ def _fit_circle(
     if n < p.min_points:
         result.reason = f"too few edge points ({n} < {p.min_points})"
         return
-    reach = p.center_slack * side  # the centre of a partly hidden fruit can leave its box
+    on_mask = edges.channel == "mask"
+    # a clean mask contour, checked by enclosure, may fit a fruit hidden well beyond its box
+    r_lo, r_hi = (
+        p.radius_range[0] * side,
+        (p.mask_radius_max if on_mask else p.radius_range[1]) * side,
+    )
+    slack = max(p.center_slack, p.mask_center_slack) if on_mask else p.center_slack
+    min_cover = p.mask_min_inlier_ratio if on_mask else p.min_inlier_ratio
+    reach = slack * side  # the centre of a partly hidden fruit can leave its box
     fit = ransac_circle(
         edges.points,
         p.epsilon,
         p.iterations,
-        (p.radius_range[0] * side, p.radius_range[1] * side),
+        (r_lo, r_hi),
         edges.normals if p.use_normals else None,
         max_score_points=p.max_score_points,
         center_region=(b[0] - x1 - reach, b[1] - y1 - reach, b[2] - x1 + reach, b[3] - y1 + reach),
         rng=np.random.default_rng(p.seed),
+        signed=edges.signed,
+        max_outside=p.mask_outside if on_mask else None,
     )
     if fit is None or fit.inliers.sum() < 3:
         result.reason = "no circle found among the edge points"
@@ -216,7 +235,8 @@ def _fit_circle(
     d = np.maximum(np.hypot(diff[:, 0], diff[:, 1]), 1e-9)
     near = np.abs(d - fit.radius) < 4 * p.epsilon
     if p.use_normals:
-        near &= np.abs((diff * edges.normals).sum(1)) >= 0.8 * d
+        dot = (diff * edges.normals).sum(1)
+        near &= (dot if edges.signed else np.abs(dot)) >= 0.8 * d
     pts = edges.points[near]
     center, radius, kept = sigmoid_refine(
         pts, fit.center, fit.radius, p.alpha, p.epsilon, p.refine_rounds
@@ -226,17 +246,17 @@ def _fit_circle(
     result.radius_px = float(radius)
     result.diameter_px = 2.0 * float(radius)
     result.inlier_ratio = contour_coverage(pts[kept] + (x1, y1), center)
-    if not (p.radius_range[0] * side <= radius <= p.radius_range[1] * side):
+    if not (r_lo <= radius <= r_hi):
         result.reason = f"fitted radius {radius:.1f} px implausible for a {side:.0f} px box"
     elif not (
         b[0] - reach <= center[0] + 0.5 <= b[2] + reach
         and b[1] - reach <= center[1] + 0.5 <= b[3] + reach
     ):
         result.reason = "fitted circle centre far outside the box"
-    elif result.inlier_ratio < p.min_inlier_ratio:
+    elif result.inlier_ratio < min_cover:
         result.reason = (
             f"too little of the contour supports the circle (inlier ratio "
-            f"{result.inlier_ratio:.2f} < {p.min_inlier_ratio})"
+            f"{result.inlier_ratio:.2f} < {min_cover})"
         )
     else:
         result.valid = True

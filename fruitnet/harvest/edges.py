@@ -65,12 +65,15 @@ class EdgePoints:
     Attributes:
         points: ``[N, 2]`` float64 ``(x, y)``.
         normals: ``[N, 2]`` unit gradient directions.
-        channel: The channel used.
+        channel: The channel used (``"mask"`` for a mask contour).
+        signed: True when ``normals`` point outwards (mask contours); image gradients have no
+            known polarity (a fruit may be brighter or darker than its background).
     """
 
     points: np.ndarray
     normals: np.ndarray
     channel: str
+    signed: bool = False
 
 
 def roi_channel(roi_rgb: np.ndarray, channel: str = "auto") -> tuple[np.ndarray, str]:
@@ -135,15 +138,18 @@ def _channel_edges(chan: np.ndarray, p: EdgeParams) -> tuple[np.ndarray, np.ndar
     magnitude = cv2.magnitude(gx, gy)
     high = p.canny_high
     if high is None:
-        flat = magnitude.reshape(-1)
-        k = min(int(p.high_percentile / 100 * flat.size), flat.size - 1)
-        part = np.partition(flat, [flat.size // 2, k])
-        high = max(float(part[k]), p.noise_factor * float(part[flat.size // 2]), p.min_high)
+        # percentiles from an integer histogram: an order of magnitude faster than partition
+        counts = np.bincount(magnitude.astype(np.int32).reshape(-1))
+        cdf = np.cumsum(counts)
+        median = float(np.searchsorted(cdf, 0.5 * cdf[-1])) + 0.5  # bin centres
+        pct = float(np.searchsorted(cdf, p.high_percentile / 100 * cdf[-1])) + 0.5
+        high = max(pct, p.noise_factor * median, p.min_high)
     low = p.low_ratio * high if p.canny_low is None else p.canny_low
-    edges = cv2.Canny(dx, dy, low, high, L2gradient=True)
-    ys, xs = np.nonzero(edges)
-    if len(xs) == 0:
+    nz = cv2.findNonZero(cv2.Canny(dx, dy, low, high, L2gradient=True))
+    if nz is None:
         return np.zeros((0, 2)), np.zeros((0, 2))
+    nz = nz.reshape(-1, 2)  # (x, y) rows; OpenCV 4 adds a middle axis
+    xs, ys = nz[:, 0], nz[:, 1]
     ex, ey = gx[ys, xs].astype(np.float64), gy[ys, xs].astype(np.float64)
     norm = np.maximum(np.hypot(ex, ey), 1e-9)
     normals = np.stack([ex / norm, ey / norm], axis=1)
@@ -177,7 +183,7 @@ def mask_edges(mask: np.ndarray) -> EdgePoints:
     """
     m = np.ascontiguousarray(mask, np.uint8)
     if m.shape[0] < 3 or m.shape[1] < 3 or not m.any():
-        return EdgePoints(np.zeros((0, 2)), np.zeros((0, 2)), "mask")
+        return EdgePoints(np.zeros((0, 2)), np.zeros((0, 2)), "mask", signed=True)
     contours, _ = cv2.findContours(m, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_NONE)
     pts = np.concatenate([c.reshape(-1, 2) for c in contours]).astype(np.float64)
     soft = cv2.GaussianBlur(m.astype(np.float32), (5, 5), 1.0)
@@ -187,4 +193,4 @@ def mask_edges(mask: np.ndarray) -> EdgePoints:
     norm = np.hypot(gx, gy)
     keep = norm > 1e-6
     normals = -np.stack([gx[keep], gy[keep]], axis=1) / norm[keep, None]  # outward
-    return EdgePoints(pts[keep] + 0.5 * normals, normals, "mask")
+    return EdgePoints(pts[keep] + 0.5 * normals, normals, "mask", signed=True)

@@ -18,7 +18,7 @@ import numpy as np
 from fruitnet.engine.results import Detections
 from fruitnet.harvest.calyx import box_center, calyx_pose, match_calyces
 from fruitnet.harvest.camera import Intrinsics, box_centre_depth
-from fruitnet.harvest.diameter import DiameterParams, estimate_diameter
+from fruitnet.harvest.diameter import DiameterParams, DiameterResult, estimate_diameter
 from fruitnet.harvest.occlusion import OcclusionParams, fruit_colour_mask, occlusion_rate
 from fruitnet.harvest.perception import PerceptionParams, decide
 from fruitnet.harvest.ripeness import RipenessParams, colour_ripeness
@@ -83,6 +83,22 @@ def _plain(value):
     if isinstance(value, float):
         return round(value, 4)
     return value
+
+
+@dataclass
+class _Frame:
+    """Per-frame inputs shared by every fruit of the frame."""
+
+    image: np.ndarray
+    depth: np.ndarray | None
+    colour: np.ndarray | None
+    cam_to_base: np.ndarray | None
+    exploring: bool
+
+
+def _note(rec: FruitRecord, step: str, reason: str) -> None:
+    if reason:
+        rec.notes.append(f"{step}: {reason}")
 
 
 def _is_calyx(name: str) -> bool:
@@ -199,9 +215,9 @@ class HarvestPipeline:
         colour = None
         if depth is not None and dets.masks is None and "diameter" in self.steps:
             colour = fruit_colour_mask(image, self.occlusion_params)  # keeps leaves off depth
+        frame = _Frame(image, depth, colour, cam_to_base, exploring)
         records = []
         for k, i in enumerate(fruit_idx.tolist()):
-            mask = None if dets.masks is None else dets.masks[i]
             rec = FruitRecord(
                 box=dets.boxes[i].tolist(),
                 class_id=int(dets.classes[i]),
@@ -210,83 +226,94 @@ class HarvestPipeline:
             )
             if track_ids is not None:
                 rec.track_id = int(track_ids[k])
-            self._fruit(rec, image, depth, mask, colour, cam_to_base, pairs.get(i), dets, exploring)
+            mask = None if dets.masks is None else dets.masks[i]
+            calyx_box = dets.boxes[pairs[i]] if i in pairs else None
+            self._fruit(rec, frame, mask, calyx_box)
             records.append(rec)
         return records
 
     def _fruit(
         self,
         rec: FruitRecord,
-        image: np.ndarray,
-        depth: np.ndarray | None,
+        frame: _Frame,
         mask: np.ndarray | None,
-        colour: np.ndarray | None,
-        cam_to_base: np.ndarray | None,
-        calyx_i: int | None,
-        dets: Detections,
-        exploring: bool,
+        calyx_box: np.ndarray | None,
     ) -> None:
         box = np.asarray(rec.box)
-        center = box_center(box)
-        dia = None
-        if "diameter" in self.steps or "occlusion" in self.steps:
-            fruit_px = mask if mask is not None else colour
-            dia = estimate_diameter(
-                image, box, depth, self.camera, self.diameter_params, mask=fruit_px
-            )
-            if dia.valid:
-                center = np.asarray(dia.center_px)
-                if "diameter" in self.steps:
-                    rec.diameter_px, rec.diameter_mm = dia.diameter_px, dia.diameter_mm
-                    rec.diameter_inlier_ratio = dia.inlier_ratio
-            if dia.reason or dia.mm_reason:
-                rec.notes.append(f"diameter: {dia.reason or dia.mm_reason}")
+        dia = self._diameter(rec, frame, box, mask)
+        valid = dia is not None and dia.valid
+        center = np.asarray(dia.center_px) if valid else box_center(box)
         rec.center_px = center.tolist()
         if "occlusion" in self.steps:
-            circle = (*dia.center_px, dia.radius_px) if dia is not None and dia.valid else None
-            occ = occlusion_rate(image, box, mask, circle, self.occlusion_params)
+            # with a mask, occlusion fits its reference circle on the mask contour itself
+            circle = (*dia.center_px, dia.radius_px) if valid and mask is None else None
+            occ = occlusion_rate(frame.image, box, mask, circle, self.occlusion_params)
             rec.occlusion, rec.occlusion_colour, rec.occlusion_mask = (
                 occ.fused,
                 occ.colour,
                 occ.mask,
             )
-            if occ.reason:
-                rec.notes.append(f"occlusion: {occ.reason}")
-        z = dia.depth_mm if dia is not None and dia.valid else None
-        if "position" in self.steps or "pose" in self.steps:
-            z = z if z is not None else self._centre_depth(depth, box)
+            _note(rec, "occlusion", occ.reason)
+        z = dia.depth_mm if valid else None
+        if z is None and ("position" in self.steps or "pose" in self.steps):
+            z = self._centre_depth(frame.depth, box)
         if "position" in self.steps:
-            self._position(rec, center, z, cam_to_base)
+            self._position(rec, center, z, frame.cam_to_base)
         if "pose" in self.steps:
-            if calyx_i is None:
-                rec.notes.append("pose: no calyx matched to this fruit")
-            else:
-                pose = calyx_pose(
-                    box,
-                    dets.boxes[calyx_i],
-                    mask,
-                    depth,
-                    self.camera,
-                    cam_to_base,
-                    fruit_center=tuple(center),
-                    fruit_depth_mm=z,
-                )
-                rec.calyx_box = dets.boxes[calyx_i].tolist()
-                rec.pose_vector_px = None if pose.vector_px is None else list(pose.vector_px)
-                rec.pose_angle_deg, rec.pose_vector_cam_mm = pose.angle_deg, pose.vector_cam_mm
-                rec.grasp_px, rec.grasp_cam_mm = pose.grasp_px, pose.grasp_cam_mm
-                rec.grasp_base_mm = pose.grasp_base_mm
-                if pose.reason:
-                    rec.notes.append(f"pose: {pose.reason}")
+            self._pose(rec, frame, box, calyx_box, mask, center, z)
         if "ripeness" in self.steps:
-            rip = colour_ripeness(image, box, mask, rec.class_name, self.ripeness_params)
+            rip = colour_ripeness(frame.image, box, mask, rec.class_name, self.ripeness_params)
             rec.ripeness, rec.ripe_red_rule = rip.score, rip.ripe_red_rule
             rec.mean_rgb = None if rip.mean_rgb is None else list(rip.mean_rgb)
-            if rip.reason:
-                rec.notes.append(f"ripeness: {rip.reason}")
+            _note(rec, "ripeness", rip.reason)
         if "decision" in self.steps:
-            d = decide(rec.confidence, rec.occlusion, exploring, self.perception_params)
+            d = decide(rec.confidence, rec.occlusion, frame.exploring, self.perception_params)
             rec.decision, rec.decision_reason = d.action.value, d.reason
+
+    def _diameter(
+        self, rec: FruitRecord, frame: _Frame, box: np.ndarray, mask: np.ndarray | None
+    ) -> DiameterResult | None:
+        if "diameter" not in self.steps and "occlusion" not in self.steps:
+            return None
+        fruit_px = mask if mask is not None else frame.colour
+        dia = estimate_diameter(
+            frame.image, box, frame.depth, self.camera, self.diameter_params, mask=fruit_px
+        )
+        if dia.valid and "diameter" in self.steps:
+            rec.diameter_px, rec.diameter_mm = dia.diameter_px, dia.diameter_mm
+            rec.diameter_inlier_ratio = dia.inlier_ratio
+        _note(rec, "diameter", dia.reason or dia.mm_reason)
+        return dia
+
+    def _pose(
+        self,
+        rec: FruitRecord,
+        frame: _Frame,
+        box: np.ndarray,
+        calyx_box: np.ndarray | None,
+        mask: np.ndarray | None,
+        center: np.ndarray,
+        z: float | None,
+    ) -> None:
+        if calyx_box is None:
+            _note(rec, "pose", "no calyx matched to this fruit")
+            return
+        pose = calyx_pose(
+            box,
+            calyx_box,
+            mask,
+            frame.depth,
+            self.camera,
+            frame.cam_to_base,
+            fruit_center=tuple(center),
+            fruit_depth_mm=z,
+        )
+        rec.calyx_box = np.asarray(calyx_box).tolist()
+        rec.pose_vector_px = None if pose.vector_px is None else list(pose.vector_px)
+        rec.pose_angle_deg, rec.pose_vector_cam_mm = pose.angle_deg, pose.vector_cam_mm
+        rec.grasp_px, rec.grasp_cam_mm = pose.grasp_px, pose.grasp_cam_mm
+        rec.grasp_base_mm = pose.grasp_base_mm
+        _note(rec, "pose", pose.reason)
 
     def _centre_depth(self, depth: np.ndarray | None, box: np.ndarray) -> float | None:
         if depth is None or self.camera is None:

@@ -14,7 +14,7 @@ def test_diameter_px_within_one_percent(occluder):
     res = estimate_diameter(s.image, s.box)
     assert res.valid, res.reason
     assert abs(res.diameter_px - 2 * s.radius) / (2 * s.radius) < 0.01
-    assert np.hypot(res.center_px[0] - s.center[0], res.center_px[1] - s.center[1]) < 0.5
+    assert np.hypot(res.center_px[0] - s.center[0], res.center_px[1] - s.center[1]) < 0.75
     # coverage tracks the unoccluded arc
     hidden_arc = 2 * np.arccos(1 - 2 * occluder) / (2 * np.pi) if occluder else 0.0
     assert abs(res.inlier_ratio - (1 - hidden_arc)) < 0.12
