@@ -42,9 +42,13 @@ def bench_cpu_ms(imgsz: int, n: int = 10) -> float:
         return (time.process_time() - t0) / n * 1000
 
 
-def bench_loader(yaml_path: Path, imgsz: int, batches: int, batch: int, workers: int) -> float:
+def bench_loader(
+    yaml_path: Path, imgsz: int, batches: int, batch: int, workers: int, ram: bool = False
+) -> float:
     """Images/s of the training loader (mosaic on), after the first batch."""
-    ds = build_dataset(load_data_config(yaml_path), "train", imgsz=imgsz, training=True)
+    ds = build_dataset(
+        load_data_config(yaml_path), "train", imgsz=imgsz, training=True, cache_images=ram
+    )
     loader = build_dataloader(ds, batch_size=batch, workers=workers, seed=0)
     n, t0, it, epoch = 0, None, iter(loader), 0
     while n < batches * batch:
@@ -97,12 +101,16 @@ def main() -> None:
         for s in a.sizes:
             gen, yaml_path = bench_generator(Path(tmp) / f"s{s}", s, a.images, a.workers)
             load = bench_loader(yaml_path, s, a.batches, a.batch, a.workers)
-            rows.append((s, gen, bench_cpu_ms(s), load))
+            ram = bench_loader(yaml_path, s, a.batches, a.batch, a.workers, ram=True)
+            rows.append((s, gen, bench_cpu_ms(s), load, ram))
     loader_col = f"loader img/s (mosaic, bs {a.batch})"
-    print(f"\n{'imgsz':>6} | {'generator img/s':>16} | {'gen CPU ms/img':>14} | {loader_col:>28}")
-    print("-" * 76)
-    for s, gen, cpu_ms, load in rows:
-        print(f"{s:>6} | {gen:>16.1f} | {cpu_ms:>14.1f} | {load:>28.1f}")
+    print(
+        f"\n{'imgsz':>6} | {'generator img/s':>16} | {'gen CPU ms/img':>14} | {loader_col:>28}"
+        f" | {'loader, RAM image cache':>23}"
+    )
+    print("-" * 102)
+    for s, gen, cpu_ms, load, ram in rows:
+        print(f"{s:>6} | {gen:>16.1f} | {cpu_ms:>14.1f} | {load:>28.1f} | {ram:>23.1f}")
     print(f"({a.workers} workers; CPU ms/img is one process: 2 free cores give ~2000/ms img/s)")
     if a.scan:
         first, cached = bench_scan(a.scan)

@@ -7,6 +7,8 @@ same batches whatever the number of workers. The epoch lives in a shared-memory 
 
 from __future__ import annotations
 
+from multiprocessing.pool import ThreadPool
+
 import cv2
 import numpy as np
 import torch
@@ -65,6 +67,7 @@ class YoloDataset(Dataset):
         use_masks: bool = False,
         mask_ratio: int = 4,
         report: ValidationReport | None = None,
+        cache_images: bool = False,
     ) -> None:
         self.labels = [self._drop_crowd(r) if training else r for r in records]
         self.names = dict(names)
@@ -79,6 +82,22 @@ class YoloDataset(Dataset):
         # epoch, total_epochs, seed: shared memory so that worker processes see set_epoch.
         self._state = torch.tensor([0, 0, 0], dtype=torch.int64).share_memory_()
         self.batch_shapes: np.ndarray | None = None
+        self._images: dict[str, tuple[np.ndarray, tuple[int, int]]] = {}
+        if cache_images:
+            self.cache_images()
+
+    def cache_images(self, threads: int = 8) -> int:
+        """Decode and resize every image once into RAM (Ultralytics ``cache=ram``).
+
+        Filled in the main process before the loader forks, so workers share it copy-on-write.
+
+        Returns:
+            Bytes held.
+        """
+        with ThreadPool(threads) as pool:
+            loaded = pool.map(self._read_resized, range(len(self)))
+        self._images = {r.im_file: v for r, v in zip(self.labels, loaded)}
+        return sum(img.nbytes for img, _ in loaded)
 
     @staticmethod
     def _drop_crowd(r: LabelRecord) -> LabelRecord:
@@ -155,15 +174,20 @@ class YoloDataset(Dataset):
             out.append(m)
         return out
 
-    def load_sample(self, index: int) -> tuple[Sample, tuple[int, int]]:
-        """Read an image, resized so its long side is ``imgsz``, with pixel boxes and masks."""
-        rec = self.labels[index]
+    def _read_resized(self, index: int) -> tuple[np.ndarray, tuple[int, int]]:
         img = self._read(index)
         h0, w0 = img.shape[:2]
         r = self.imgsz / max(h0, w0)
         if r != 1:
             interp = cv2.INTER_LINEAR if (self.augment or r > 1) else cv2.INTER_AREA
             img = cv2.resize(img, (round(w0 * r), round(h0 * r)), interpolation=interp)
+        return img, (h0, w0)
+
+    def load_sample(self, index: int) -> tuple[Sample, tuple[int, int]]:
+        """Read an image, resized so its long side is ``imgsz``, with pixel boxes and masks."""
+        rec = self.labels[index]
+        cached = self._images.get(rec.im_file)
+        img, (h0, w0) = cached if cached is not None else self._read_resized(index)
         h, w = img.shape[:2]
         boxes = _xywhn_to_xyxy(rec.bboxes, w, h)
         masks = self._masks(rec, h, w, boxes) if self.use_masks else None
@@ -270,6 +294,7 @@ def build_dataset(
     stride: int = 32,
     cache: bool = True,
     use_masks: bool = False,
+    cache_images: bool = False,
 ) -> YoloDataset:
     """Scan, validate and wrap one split of a data config.
 
@@ -283,6 +308,8 @@ def build_dataset(
         stride: Model stride; rect shapes are multiples of it.
         cache: Use the label cache.
         use_masks: Also yield instance masks (from polygons, else filled boxes).
+        cache_images: Keep the decoded, resized images in RAM (worth it when JPEG decoding
+            dominates, e.g. mosaic at 640: four decodes per sample).
 
     Returns:
         The dataset; its ``report`` lists every skipped image and dropped row.
@@ -304,4 +331,5 @@ def build_dataset(
         stride=stride,
         use_masks=use_masks,
         report=report,
+        cache_images=cache_images,
     )

@@ -16,20 +16,20 @@ PAD_VALUE = 114
 
 
 def letterbox_params(
-    shape: tuple[int, int], new_shape: tuple[int, int], ratio: float | None = None
+    shape: tuple[int, int], new_shape: int | tuple[int, int], ratio: float | None = None
 ) -> tuple[tuple[int, int], tuple[float, float], tuple[int, int, int, int]]:
     """Resize size and padding for letterboxing.
 
     Args:
         shape: Original ``(h0, w0)``.
-        new_shape: Target ``(H, W)``.
+        new_shape: Target ``(H, W)`` (an int for a square).
         ratio: Scale to use (default: the largest that fits).
 
     Returns:
         ``((nh, nw), (rh, rw), (top, bottom, left, right))``.
     """
     h0, w0 = shape
-    H, W = new_shape
+    H, W = (new_shape, new_shape) if isinstance(new_shape, int) else new_shape
     r = min(H / h0, W / w0) if ratio is None else ratio
     nw, nh = min(round(w0 * r), W), min(round(h0 * r), H)
     dw, dh = (W - nw) / 2, (H - nh) / 2
@@ -39,12 +39,15 @@ def letterbox_params(
 
 def letterbox(
     img: np.ndarray,
-    new_shape: tuple[int, int],
+    new_shape: int | tuple[int, int],
     boxes: np.ndarray | None = None,
     masks: list[np.ndarray] | None = None,
     ratio: float | None = None,
 ) -> tuple[np.ndarray, np.ndarray | None, list[np.ndarray] | None, tuple]:
     """Letterbox an image, its pixel ``x1y1x2y2`` boxes and its instance masks together.
+
+    ``new_shape`` is ``(H, W)`` or an int for a square; ``ratio`` forces the scale (default: the
+    largest that fits).
 
     Returns:
         ``(img, boxes, masks, ratio_pad)`` with ``ratio_pad = ((rh, rw), (pad_w, pad_h))``.

@@ -118,3 +118,13 @@ def test_rect_validation_batches(tmp_path: Path) -> None:
             assert abs(rw * w0 - round(w0 * 128 / max(h0, w0))) < 1e-6
     assert ars == sorted(ars)  # sorted by aspect ratio, not shuffled
     assert [tuple(b["img"].shape[2:]) for b in batches] == [(96, 160), (160, 160), (160, 96)]
+
+
+def test_ram_image_cache_gives_identical_samples(synthetic_yaml: Path) -> None:
+    cfg = load_data_config(synthetic_yaml)
+    plain = build_dataset(cfg, "train", imgsz=128)
+    cached = build_dataset(cfg, "train", imgsz=128, cache_images=True)
+    assert len(cached._images) == len(cached)
+    for i in (0, 5):
+        a, b = plain[i], cached[i]
+        assert torch.equal(a["img"], b["img"]) and torch.equal(a["bboxes"], b["bboxes"])
