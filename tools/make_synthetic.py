@@ -15,7 +15,7 @@ from fruitnet.data.synthetic import generate_dataset
 
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("--out", required=True, help="output folder")
+    p.add_argument("--out", required=True, help="output folder (earlier frames in it are replaced)")
     p.add_argument("--train", type=int, default=400, help="training images")
     p.add_argument("--val", type=int, default=100, help="validation images")
     p.add_argument("--test", type=int, default=0, help="test images")

@@ -67,6 +67,14 @@ def _write_one(task: tuple) -> int:
     return len(lines)
 
 
+def _remove_stale(folder: Path) -> None:
+    """Delete the frames ``NNNNNN.*`` of an earlier run: all are rewritten, and a larger earlier
+    run or one in the other image format must not leave extra frames behind."""
+    for f in folder.iterdir():
+        if f.is_file() and f.stem.isdigit() and len(f.stem) == 6:
+            f.unlink()
+
+
 def generate_dataset(
     out: str | os.PathLike,
     train: int = 400,
@@ -107,6 +115,7 @@ def generate_dataset(
             continue
         for sub in ("images", "labels", "depth", "gt"):
             (out / sub / split).mkdir(parents=True, exist_ok=True)
+            _remove_stale(out / sub / split)
         tasks += [(out, split, i, imgsz, seed, kind, image_format) for i in range(n)]
     workers = min(os.cpu_count() or 1, 8) if workers is None else workers
     if workers > 1 and len(tasks) > 1:
