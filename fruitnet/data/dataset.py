@@ -194,7 +194,7 @@ class YoloDataset(Dataset):
         return Sample(img, boxes, rec.cls.copy(), masks), (h0, w0)
 
     def _rng(self, index: int) -> np.random.Generator:
-        return np.random.default_rng([self.seed, self.epoch, index])
+        return np.random.default_rng([self.seed & 0xFFFFFFFFFFFF, self.epoch, index])
 
     def _mosaic(self, index: int, rng: np.random.Generator) -> Sample:
         others = rng.integers(0, len(self), 3)
@@ -256,7 +256,7 @@ class YoloDataset(Dataset):
 
     def _to_item(self, smp: Sample, im_file: str, ori_shape, ratio_pad) -> dict:
         h, w = smp.img.shape[:2]
-        b = smp.boxes.reshape(-1, 4)
+        b = np.clip(smp.boxes.reshape(-1, 4), 0, [w, h, w, h])  # a label may overhang the edge
         xywh = np.stack(
             [
                 (b[:, 0] + b[:, 2]) / 2 / w,
