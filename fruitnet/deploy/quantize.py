@@ -1,0 +1,131 @@
+"""INT8 static quantisation of an exported detector (ONNX Runtime, QDQ format, per-channel).
+
+Calibration images are letterboxed exactly as at inference (:func:`prepare_input`) and fed to
+``onnxruntime.quantization.quantize_static``. The head's decode (DFL softmax/projection, anchor
+offsets, stride scaling, sigmoid, the final concat of pixel boxes with [0, 1] scores) and any
+in-graph NMS stay float: one int8 scale cannot hold 640-pixel boxes and 0.01 score steps in the
+same tensor, so quantising them costs most of the accuracy for little speed. Only the head's conv
+branches (``cv2``/``cv3`` of Detect, ``m`` of the YOLOv5 head) and the layers before it are
+quantised.
+"""
+
+from __future__ import annotations
+
+import re
+import tempfile
+from collections.abc import Iterator
+from pathlib import Path
+
+import numpy as np
+import onnx
+
+from fruitnet.engine.export import ExportError, read_metadata, write_metadata
+
+IMAGE_SUFFIXES = (".jpg", ".jpeg", ".png", ".bmp", ".tif", ".tiff", ".webp")
+HEAD_BRANCHES = ("cv2.", "cv3.", "m.")
+_LAYER = re.compile(r"(?:^|/)model\.(\d+)/(.*)$")
+
+
+def find_images(folder: str | Path, limit: int | None = None) -> list[Path]:
+    """Image files under ``folder`` (recursive, sorted), at most ``limit``."""
+    folder = Path(folder)
+    if not folder.is_dir():
+        raise ExportError(f"{folder}: calibration folder not found")
+    files = sorted(p for p in folder.rglob("*") if p.suffix.lower() in IMAGE_SUFFIXES)
+    if not files:
+        raise ExportError(f"{folder}: no images ({', '.join(IMAGE_SUFFIXES)}) for calibration")
+    return files[:limit] if limit else files
+
+
+def decode_nodes(model: onnx.ModelProto) -> list[str]:
+    """Names of the nodes after the head's conv branches (decode and NMS), kept in float."""
+    layers = [(int(m.group(1)), m.group(2)) if (m := _LAYER.search(n.name)) else None
+              for n in model.graph.node]  # fmt: skip
+    head = max((x[0] for x in layers if x), default=-1)
+    keep_float = []
+    for node, layer in zip(model.graph.node, layers):
+        in_head = layer is not None and layer[0] == head
+        if layer is None or (in_head and not layer[1].startswith(HEAD_BRANCHES)):
+            keep_float.append(node.name)
+    return keep_float
+
+
+class _CalibrationReader:
+    """Feeds letterboxed calibration images one at a time (``CalibrationDataReader`` API)."""
+
+    def __init__(self, images: list[Path], imgsz: tuple[int, int], input_name: str) -> None:
+        self.images, self.imgsz, self.input_name = images, imgsz, input_name
+        self._iter: Iterator[Path] = iter(images)
+
+    def get_next(self) -> dict[str, np.ndarray] | None:
+        from fruitnet.deploy.onnx_detector import load_image, prepare_input
+
+        path = next(self._iter, None)
+        if path is None:
+            return None
+        tensor, _ = prepare_input(load_image(path), self.imgsz)
+        return {self.input_name: tensor.numpy()}
+
+    def rewind(self) -> None:
+        self._iter = iter(self.images)
+
+
+def quantize_int8(
+    fp32: str | Path,
+    out: str | Path,
+    calib: str | Path,
+    n_images: int = 64,
+    per_channel: bool = True,
+    keep_decode_float: bool = True,
+    method: str = "minmax",
+) -> Path:
+    """Quantise an exported float32 model to INT8 (QDQ) with calibration images.
+
+    Args:
+        fp32: Float32 ``.onnx`` written by :func:`fruitnet.engine.export.export_onnx`.
+        out: INT8 ``.onnx`` to write.
+        calib: Folder of calibration images.
+        n_images: Calibration images used (the first ``n_images``, sorted by path).
+        per_channel: Per-output-channel weight scales.
+        keep_decode_float: Leave the head's decode and NMS in float (module docstring).
+        method: Calibration: ``minmax``, ``entropy`` or ``percentile``.
+
+    Returns:
+        ``out``, with the float model's metadata plus ``int8: true``.
+    """
+    from onnxruntime.quantization import CalibrationMethod, QuantFormat, QuantType, quantize_static
+    from onnxruntime.quantization.shape_inference import quant_pre_process
+
+    methods = {
+        "minmax": CalibrationMethod.MinMax,
+        "entropy": CalibrationMethod.Entropy,
+        "percentile": CalibrationMethod.Percentile,
+    }
+    if method not in methods:
+        raise ExportError(f"unknown calibration method {method!r}; use {', '.join(methods)}")
+    meta = read_metadata(fp32)
+    images = find_images(calib, n_images)
+    imgsz = (int(meta["imgsz"][0]), int(meta["imgsz"][-1]))
+    out = Path(out)
+    with tempfile.TemporaryDirectory() as tmp:
+        prepared = Path(tmp) / "prepared.onnx"
+        quant_pre_process(str(fp32), str(prepared), skip_symbolic_shape=True)
+        proto = onnx.load(str(prepared))
+        input_name = proto.graph.input[0].name
+        exclude = decode_nodes(proto) if keep_decode_float else []
+        quantize_static(
+            str(prepared),
+            str(out),
+            _CalibrationReader(images, imgsz, input_name),
+            quant_format=QuantFormat.QDQ,
+            per_channel=per_channel,
+            activation_type=QuantType.QUInt8,
+            weight_type=QuantType.QInt8,
+            nodes_to_exclude=exclude,
+            calibrate_method=methods[method],
+        )
+    props = {p.key: p.value for p in onnx.load(str(fp32)).metadata_props}
+    props.update(int8="true", calib_images=str(len(images)), calib_method=method)
+    write_metadata(out, props)
+    onnx.checker.check_model(str(out))
+    return out
