@@ -15,13 +15,12 @@ import math
 import numpy as np
 from pycocotools import mask as mask_utils
 
-from fruitnet.data.synthetic.render import Frame, calyx_point
+from fruitnet.data.synthetic.render import CALYX_OUTER, Frame, calyx_point
 from fruitnet.data.synthetic.scene import CLASSES, Scene
 
 MIN_VISIBLE_FRACTION = 0.05
 MIN_VISIBLE_PIXELS = 16
 MIN_CALYX_FRACTION = 0.3
-CALYX_OUTER = 0.32  # star outer radius / fruit radius (render._calyx)
 
 
 def encode_rle(mask: np.ndarray) -> dict:

@@ -17,6 +17,7 @@ import numpy as np
 from fruitnet.data.synthetic.scene import BACKGROUND_DEPTH_MM, Branch, Fruit, Leaf, Scene
 
 _SHIFT = 4  # fixed-point bits for sub-pixel polygon drawing
+CALYX_OUTER, CALYX_INNER = 0.4, 0.16  # calyx star radii / fruit radius
 
 
 @dataclass
@@ -170,7 +171,7 @@ def _calyx(canvas: Canvas, scene: Scene, f: Fruit, parent: int, disc, fruit_win,
     # In the weak-perspective disc model the calyx lies at centre + r·(dx, dy).
     cu, cv_ = u + r * f.calyx_dir[0], v + r * f.calyx_dir[1]
     k = np.arange(10)
-    rad = np.where(k % 2 == 0, 0.32, 0.13) * r
+    rad = np.where(k % 2 == 0, CALYX_OUTER, CALYX_INNER) * r
     ang = f.calyx_angle + k * np.pi / 5
     star = np.stack([rad * np.cos(ang), rad * np.sin(ang)], 1)
     d = np.hypot(f.calyx_dir[0], f.calyx_dir[1])
