@@ -163,3 +163,33 @@ def test_ensure_default_dataset(tmp_path: Path, monkeypatch: pytest.MonkeyPatch)
         ensure_default_dataset(tmp_path / "other", kind="tomato")
     assert not (tmp_path / "other" / "orchard-tomato-v1").exists()
     assert calls and calls[0].name.startswith(".orchard-tomato-v1.tmp")
+
+
+def test_make_synthetic_cli(tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
+    import importlib.util
+
+    path = Path(__file__).resolve().parents[2] / "tools" / "make_synthetic.py"
+    spec = importlib.util.spec_from_file_location("make_synthetic", path)
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    args = [
+        "--out",
+        str(tmp_path / "o"),
+        "--train",
+        "2",
+        "--val",
+        "1",
+        "--imgsz",
+        "64",
+        "--seed",
+        "1",
+        "--kind",
+        "tomato",
+        "--workers",
+        "1",
+    ]
+    assert mod.main(args) == 0
+    assert "wrote 3 images" in capsys.readouterr().out
+    data = yaml.safe_load((tmp_path / "o" / "data.yaml").read_text())
+    assert data["names"][2] == "calyx" and data["synthetic"]["seed"] == 1
+    assert len(list((tmp_path / "o" / "gt" / "val").glob("*.json"))) == 1
