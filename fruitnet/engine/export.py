@@ -207,7 +207,9 @@ def export_onnx(
     output_format = model.head.output_format
     graph: nn.Module = NMSWrapper(model, output_format, conf, iou, max_det) if nms else model
     dtype = torch.float16 if half else torch.float32
-    dummy = torch.zeros(batch, 3, h, w, dtype=dtype)
+    # A dynamic graph does not depend on the traced size: trace small (much faster on CPU).
+    trace_hw = (2 * stride, 2 * stride) if dynamic else (h, w)
+    dummy = torch.zeros(batch, 3, *trace_hw, dtype=dtype)
     dynamic_axes = None
     if dynamic:
         dynamic_axes = {INPUT_NAME: {0: "batch", 2: "height", 3: "width"}}

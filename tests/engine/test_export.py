@@ -1,0 +1,259 @@
+"""ONNX export: parity with torch on two input sizes, metadata, in-graph NMS, OnnxDetector, CLI."""
+
+from __future__ import annotations
+
+import copy
+import importlib.util
+import math
+import os
+import types
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+import torch.nn as nn
+
+import fruitnet
+from fruitnet.engine.export import export_onnx, read_metadata
+from fruitnet.engine.postprocess import non_max_suppression
+
+ort = pytest.importorskip("onnxruntime")
+pytestmark = pytest.mark.export
+
+ROOT = Path(__file__).resolve().parents[2]
+CONFIGS = sorted(p.name for p in (ROOT / "configs" / "models").glob("*.yaml"))
+DEFAULT_CONFIGS = ("yolov8.yaml", "yolov5.yaml")  # one per head type; the rest are @slow
+TOL = 1e-4
+
+
+def _session(path: Path):
+    return ort.InferenceSession(str(path), providers=["CPUExecutionProvider"])
+
+
+def _parity(config: str, tmp_path: Path) -> list[float]:
+    torch.manual_seed(0)
+    model = fruitnet.build_model(config, scale="n", nc=3).eval()
+    reference = copy.deepcopy(model).fuse()
+    path = export_onnx(model, tmp_path / "m.onnx", imgsz=320, dynamic=True)
+    session = _session(path)
+    errors = []
+    for shape in ((1, 3, 320, 320), (2, 3, 256, 384)):
+        x = torch.rand(*shape, generator=torch.Generator().manual_seed(sum(shape)))
+        with torch.no_grad():
+            want = reference(x).numpy()
+        got = session.run(None, {"images": x.numpy()})[0]
+        assert got.shape == want.shape
+        errors.append(float(np.abs(got - want).max()))
+    return errors
+
+
+@pytest.mark.parametrize("config", DEFAULT_CONFIGS)
+def test_onnx_matches_torch_on_two_sizes(config, tmp_path):
+    errors = _parity(config, tmp_path)
+    assert max(errors) < TOL, errors
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("config", [c for c in CONFIGS if c not in DEFAULT_CONFIGS])
+def test_every_model_config_exports_with_parity(config, tmp_path):
+    errors = _parity(config, tmp_path)
+    print(f"{config} (n): max |onnx - torch| {errors[0]:.2e} at 320², {errors[1]:.2e} at 2×256×384")
+    assert max(errors) < TOL, errors
+
+
+def test_metadata_checker_and_static_shapes(tmp_path):
+    model = fruitnet.build_model("yolov8n.yaml", nc=2, names=["apple", "calyx"])
+    path = export_onnx(model, tmp_path / "s.onnx", imgsz=(256, 320), batch=2)
+    meta = read_metadata(path)
+    assert meta["names"] == {0: "apple", 1: "calyx"}
+    assert meta["imgsz"] == [256, 320] and meta["stride"] == 32 and meta["strides"] == [8, 16, 32]
+    assert meta["task"] == "detect" and meta["output_format"] == "xywh_cls"
+    assert meta["nms"] is False and meta["dynamic"] is False
+    session = _session(path)
+    (inp,), (out,) = session.get_inputs(), session.get_outputs()
+    assert (inp.name, inp.shape, out.name) == ("images", [2, 3, 256, 320], "output0")
+    assert out.shape == [2, 6, 32 * 40 + 16 * 20 + 8 * 10]
+
+
+class _FixedPredictions(nn.Module):
+    """A stand-in detector whose decoded output is a designed tensor (overlapping, distinct
+    scores), varied per image by the image's first pixel, so NMS is tested exactly."""
+
+    def __init__(self, output_format: str, nc: int = 3, anchors: int = 600) -> None:
+        super().__init__()
+        gen = torch.Generator().manual_seed(0)
+        centres = torch.rand(anchors // 20, 2, generator=gen) * 280 + 20
+        xy = centres.repeat_interleave(20, 0) + torch.randn(anchors, 2, generator=gen) * 6
+        wh = torch.rand(anchors, 2, generator=gen) * 40 + 15
+        scores = torch.rand(anchors, nc, generator=gen) ** 2
+        base = torch.cat((xy, wh, scores), 1)
+        delta = torch.cat(
+            (
+                torch.randn(anchors, 4, generator=gen) * 5,
+                torch.randn(anchors, nc, generator=gen) * 0.1,
+            ),
+            1,
+        )
+        if output_format == "xywh_obj_cls":
+            obj = torch.rand(anchors, 1, generator=gen) * 0.5 + 0.5
+            base = torch.cat((base[:, :4], obj, base[:, 4:]), 1)
+            delta = torch.cat((delta[:, :4], torch.zeros(anchors, 1), delta[:, 4:]), 1)
+        transpose = output_format == "xywh_cls"
+        self.register_buffer("base", (base.T if transpose else base).unsqueeze(0).contiguous())
+        self.register_buffer("delta", (delta.T if transpose else delta).unsqueeze(0).contiguous())
+        self.register_buffer("stride", torch.tensor([8.0, 16.0, 32.0]))
+        self.names = {i: f"c{i}" for i in range(nc)}
+        self.head = types.SimpleNamespace(output_format=output_format)
+
+    def forward(self, images: torch.Tensor) -> torch.Tensor:
+        pixel = images[:, 0, 0, 0].view(-1, 1, 1)
+        return (self.base + pixel * self.delta).clamp(min=0.0)
+
+
+@pytest.mark.parametrize("output_format", ["xywh_cls", "xywh_obj_cls"])
+def test_in_graph_nms_equals_torch_nms(output_format, tmp_path):
+    model = _FixedPredictions(output_format)
+    path = export_onnx(model, tmp_path / "nms.onnx", imgsz=64, dynamic=True, nms=True, max_det=100)
+    meta = read_metadata(path)
+    assert meta["nms"] is True and meta["output_format"] == "xyxy_score_class"
+    session = _session(path)
+    for batch in (1, 3):
+        x = torch.zeros(batch, 3, 64, 96)
+        x[:, 0, 0, 0] = torch.arange(batch, dtype=torch.float32) / 2
+        with torch.no_grad():
+            want = non_max_suppression(model(x), output_format, conf=0.25, iou=0.7, max_det=100)
+        got = session.run(None, {"images": x.numpy()})[0]
+        assert got.shape == (batch, 100, 6)
+        for b in range(batch):
+            rows = got[b][got[b][:, 4] > 0]
+            ref = want[b].numpy()
+            assert len(rows) == len(ref) > 20
+            assert np.array_equal(rows[:, 5], ref[:, 5])
+            assert np.abs(rows[:, :4] - ref[:, :4]).max() < 1e-3
+            assert np.abs(rows[:, 4] - ref[:, 4]).max() < TOL
+            assert not got[b][len(rows) :].any()  # padding rows are zeros
+
+
+def _calibrated_detector(config: str, image: np.ndarray) -> nn.Module:
+    """A random-init model whose BN statistics come from real images and whose class bias is
+    shifted so that ~150 anchors score above 0.25: it produces distinct, overlapping detections."""
+    torch.manual_seed(0)
+    model = fruitnet.build_model(config, nc=3)
+    x = torch.from_numpy(image).permute(2, 0, 1)[None].float() / 255
+    for m in model.modules():
+        if isinstance(m, nn.BatchNorm2d):
+            m.momentum = None
+            m.reset_running_stats()
+    model.train()
+    with torch.no_grad():
+        model(torch.cat((x, x.flip(2))))
+        model.eval()
+        _, scores = fruitnet.engine.postprocess.to_boxes_scores(model(x), model.head.output_format)
+        shift = math.log(1 / 3) - torch.logit(scores.flatten().sort(descending=True).values[150])
+        for branch in model.head.cv3:
+            branch[-1].bias.add_(shift)
+    return model
+
+
+def test_onnx_detector_with_and_without_nms_agree(tmp_path):
+    from fruitnet.data.synthetic import render_scene
+    from fruitnet.deploy import OnnxDetector
+
+    image, _, _ = render_scene(3, imgsz=320)
+    image = np.ascontiguousarray(np.concatenate((image, image[:, :80]), 1))  # 320×400, padded
+    model = _calibrated_detector("yolov8n.yaml", np.ascontiguousarray(image[:, :320]))
+    raw = export_onnx(copy.deepcopy(model), tmp_path / "raw.onnx", imgsz=320, dynamic=True)
+    nms = export_onnx(model, tmp_path / "nms.onnx", imgsz=320, nms=True, dynamic=True)
+    a = OnnxDetector(raw).predict(image)
+    b = OnnxDetector(nms).predict(image)
+    assert len(a) == len(b) > 5
+    assert a.image_shape == b.image_shape == (320, 400)
+    assert np.array_equal(a.classes, b.classes)
+    assert np.abs(a.boxes - b.boxes).max() < 1e-3 and np.abs(a.scores - b.scores).max() < TOL
+    assert (a.boxes[:, [0, 2]] <= 400).all() and (a.boxes[:, [1, 3]] <= 320).all()
+    assert a.names == {0: "0", 1: "1", 2: "2"}
+
+
+def _trained_weights() -> Path | None:
+    env = os.environ.get("FRUITNET_WEIGHTS")
+    if env:
+        return Path(env)
+    found = sorted((ROOT / "runs").glob("train/*/weights/best.pt"), key=os.path.getmtime)
+    return found[-1] if found else None
+
+
+@pytest.mark.slow
+def test_nms_export_matches_torch_predictor_on_trained_model(tmp_path):
+    """End-to-end parity on trained weights (``FRUITNET_WEIGHTS`` or the newest runs/train)."""
+    weights = _trained_weights()
+    if weights is None or not weights.is_file():
+        pytest.skip("no trained checkpoint (set FRUITNET_WEIGHTS)")
+    from fruitnet.data.synthetic import render_scene
+    from fruitnet.deploy import OnnxDetector
+
+    image, _, _ = render_scene(11, imgsz=480)
+    image = np.ascontiguousarray(image[:, :400])
+    predictor = fruitnet.load(weights)
+    onnx_path = fruitnet.engine.export.export(weights, out=tmp_path / "t.onnx", nms=True)
+    want = predictor.predict(image)
+    got = OnnxDetector(onnx_path).predict(image)
+    print(f"{weights}: {len(want)} torch / {len(got)} onnx detections")
+    assert len(want) == len(got) > 0
+    assert np.array_equal(want.classes, got.classes)
+    assert np.abs(want.boxes - got.boxes).max() < 1e-3
+    assert np.abs(want.scores - got.scores).max() < TOL
+
+
+def _load_tool(name: str) -> types.ModuleType:
+    spec = importlib.util.spec_from_file_location(f"tool_{name}", ROOT / "tools" / f"{name}.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def test_cli_writes_next_to_weights_and_rejects_bad_input(tmp_path, capsys):
+    from fruitnet.engine.checkpoint import save_checkpoint
+
+    model = fruitnet.build_model("yolov8n.yaml", nc=1, names=["apple"])
+    weights = tmp_path / "best.pt"
+    save_checkpoint(weights, {"model_yaml": model.config(), "names": model.names,
+                              "state_dict": model.state_dict(), "imgsz": 160})  # fmt: skip
+    tool = _load_tool("export")
+    assert tool.main(["--weights", str(weights)]) == 0
+    assert capsys.readouterr().out.strip() == str(tmp_path / "best.onnx")
+    meta = read_metadata(tmp_path / "best.onnx")
+    assert meta["imgsz"] == [160, 160] and meta["names"] == {0: "apple"}  # training size
+    assert tool.main(["--weights", str(tmp_path / "missing.pt")]) == 2
+    assert tool.main(["--weights", "yolov8n.yaml", "--imgsz", "100"]) == 2
+    assert tool.main(["--weights", "yolov8n.yaml", "--int8"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 3 and all(line.startswith("error:") for line in err)
+
+
+def test_int8_quantisation_keeps_decode_in_float(tmp_path):
+    import cv2
+    import onnx
+
+    from fruitnet.data.synthetic import render_scene
+    from fruitnet.deploy.quantize import decode_nodes
+
+    calib = tmp_path / "calib"
+    calib.mkdir()
+    for i in range(4):
+        cv2.imwrite(str(calib / f"{i}.png"), render_scene(i, imgsz=160)[0][..., ::-1])
+    path = fruitnet.engine.export.export(
+        "yolov8n.yaml", out=tmp_path / "q.onnx", imgsz=160, int8=True, calib=calib, nc=1
+    )
+    meta = read_metadata(path)
+    assert meta["int8"] is True and meta["calib_images"] == 4
+    graph = onnx.load(str(path)).graph
+    ops = [n.op_type for n in graph.node]
+    assert ops.count("QuantizeLinear") > 50 and ops.count("DequantizeLinear") > 50
+    fp32 = onnx.load(str(tmp_path / "q.fp32.onnx"))
+    float_names = set(decode_nodes(fp32))
+    assert any("dfl" in n for n in float_names) and any("Sigmoid" in n for n in float_names)
+    x = (render_scene(9, imgsz=160)[0].transpose(2, 0, 1)[None] / 255).astype(np.float32)
+    a = _session(path).run(None, {"images": x})[0]
+    b = _session(tmp_path / "q.fp32.onnx").run(None, {"images": x})[0]
+    assert a.shape == b.shape and np.isfinite(a).all()
