@@ -1,0 +1,76 @@
+"""Run logging: ``results.csv`` (one row per epoch) and the tqdm progress bar of an epoch."""
+
+from __future__ import annotations
+
+import csv
+from collections.abc import Iterable, Mapping, Sequence
+from pathlib import Path
+
+from tqdm import tqdm
+
+#: Metric columns of results.csv, after epoch and the train losses: name → key in the metrics dict.
+#: P and R are Ultralytics' (at the confidence of maximum mean F1; COCO defines no single P/R);
+#: mAP50 and mAP50-95 are COCO-style (pycocotools-exact), ul_mAP* the Ultralytics-style ones.
+METRIC_COLUMNS = {
+    "precision": "ul_precision",
+    "recall": "ul_recall",
+    "mAP50": "map50",
+    "mAP50-95": "map50_95",
+    "ul_mAP50": "ul_map50",
+    "ul_mAP50-95": "ul_map50_95",
+    "fitness": "fitness",
+}
+
+
+def csv_columns(loss_names: Sequence[str]) -> list[str]:
+    """``epoch, train/<loss>..., lr, precision, recall, mAP50, mAP50-95, ul_..., fitness, time``."""
+    return ["epoch", *(f"train/{n}" for n in loss_names), "lr", *METRIC_COLUMNS, "time"]
+
+
+class ResultsCSV:
+    """Append-only ``results.csv``; on resume, rows after the resumed epoch are dropped."""
+
+    def __init__(self, path: str | Path, loss_names: Sequence[str], keep_until: int = -1):
+        self.path = Path(path)
+        self.columns = csv_columns(loss_names)
+        rows = self.read(self.path) if keep_until >= 0 and self.path.is_file() else []
+        rows = [r for r in rows if int(float(r["epoch"])) <= keep_until]
+        with self.path.open("w", newline="") as fh:
+            writer = csv.DictWriter(fh, self.columns, extrasaction="ignore")
+            writer.writeheader()
+            writer.writerows(rows)
+
+    def append(self, values: Mapping[str, float]) -> None:
+        """Write one epoch's row (missing columns stay empty)."""
+        row = {c: _fmt(values.get(c, "")) for c in self.columns}
+        with self.path.open("a", newline="") as fh:
+            csv.DictWriter(fh, self.columns).writerow(row)
+
+    @staticmethod
+    def read(path: str | Path) -> list[dict[str, str]]:
+        """All rows of a results.csv."""
+        with Path(path).open(newline="") as fh:
+            return list(csv.DictReader(fh))
+
+
+def _fmt(value: object) -> object:
+    return f"{value:.6g}" if isinstance(value, float) else value
+
+
+def progress(iterable: Iterable, total: int, enabled: bool) -> Iterable:
+    """A tqdm bar (``enabled`` on the main process only) or the iterable itself."""
+    if not enabled:
+        return iterable
+    return tqdm(iterable, total=total, bar_format="{l_bar}{bar:12}{r_bar}", dynamic_ncols=True)
+
+
+def describe(epoch: int, epochs: int, loss_names: Sequence[str], mean_losses, n_inst: int) -> str:
+    """The progress bar's description: ``epoch 3/30 box 1.23 cls 0.98 dfl 1.10 inst 57``."""
+    parts = " ".join(f"{n} {v:.3f}" for n, v in zip(loss_names, mean_losses))
+    return f"{epoch + 1}/{epochs} {parts} inst {n_inst}"
+
+
+def metrics_line(metrics: Mapping[str, float]) -> str:
+    """One summary line of validation metrics."""
+    keys = (("P", "ul_precision"), ("R", "ul_recall"), ("mAP50", "map50"), ("mAP50-95", "map50_95"))
+    return "  ".join(f"{label} {float(metrics.get(k, 0.0)):.4f}" for label, k in keys)

@@ -1,0 +1,372 @@
+"""The training loop: experiment config in, run folder (config, results.csv, plots, weights) out.
+
+One optimizer step per batch by default (see :mod:`fruitnet.engine.optim` for the nominal-batch
+choice), warm-up then linear/cosine decay, EMA, gradient clipping at norm 10, AMP on CUDA,
+early stopping on fitness ``0.1·mAP50 + 0.9·mAP50-95``, mosaic closed for the last
+``augment.close_mosaic`` epochs. Runs are deterministic for a seed: every sample's augmentation
+and the shuffle order depend only on ``(seed, epoch)``, so ``--resume`` from ``last.pt`` reaches
+the same weights as an uninterrupted run. Under ``torchrun`` the model is wrapped in
+DistributedDataParallel, each rank reads its shard, and rank 0 validates, logs and saves.
+
+Example:
+    >>> result = train("configs/experiments/default.yaml", ["epochs=1"])  # doctest: +SKIP
+    >>> result.run_dir, result.metrics["map50"]  # doctest: +SKIP
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Callable, Iterable, Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+import torch.nn as nn
+import yaml
+
+from fruitnet.engine import distributed as dist
+from fruitnet.engine.checkpoint import load_checkpoint, save_checkpoint
+from fruitnet.engine.ema import ModelEMA, unwrap
+from fruitnet.engine.experiment import load_experiment
+from fruitnet.engine.logger import ResultsCSV, describe, metrics_line, progress
+from fruitnet.engine.optim import Schedule, accumulation, build_optimizer
+from fruitnet.engine.trainer_state import (
+    cpu_threads,
+    increment_run_dir,
+    init_seeds,
+    rng_state,
+    set_rng_state,
+)
+from fruitnet.engine.validator import Validator, preprocess, resolve_device
+
+Callback = Callable[["Trainer"], None]
+
+
+class TrainingError(RuntimeError):
+    """Training cannot go on (e.g. a non-finite loss); the message says what and where."""
+
+
+@dataclass
+class TrainResult:
+    """What :func:`train` returns."""
+
+    run_dir: Path
+    last: Path | None
+    best: Path | None
+    metrics: dict[str, Any] = field(default_factory=dict)  # of the best epoch
+    epochs_run: int = 0
+    stopped_early: bool = False
+    train_seconds: float = 0.0  # wall time of fit(), validation included
+    images_per_second: float = 0.0  # training images per second of the training passes alone
+
+
+class Trainer:
+    """Trains one experiment.
+
+    Args:
+        cfg: A resolved experiment (:func:`~fruitnet.engine.experiment.load_experiment`).
+        run_dir: The run folder (created by :func:`train`); ``None`` on non-main ranks.
+        callbacks: Event name → functions called with the trainer: ``on_epoch_start``,
+            ``on_batch_start``, ``on_epoch_end``, ``on_train_end``. Setting ``trainer.stop``
+            ends training after the current epoch.
+        resume: A loaded ``last.pt`` to continue from.
+    """
+
+    def __init__(
+        self,
+        cfg: dict[str, Any],
+        run_dir: Path | None,
+        callbacks: Mapping[str, Iterable[Callback]] | None = None,
+        resume: dict[str, Any] | None = None,
+    ) -> None:
+        from fruitnet.builder import build_model
+        from fruitnet.data import build_dataloader, build_dataset, load_data_config
+
+        self.cfg, self.hyp, self.run_dir = cfg, cfg["train"], run_dir
+        self.callbacks = {k: list(v) for k, v in (callbacks or {}).items()}
+        self.device = resolve_device(self.hyp["device"])
+        self.dist = dist.setup(self.device)
+        if self.dist.enabled and self.device.type == "cuda":
+            self.device = torch.device("cuda", self.dist.local_rank)
+        self.main = self.dist.is_main
+        workers = int(self.hyp["workers"])
+        if self.device.type == "cpu":
+            torch.set_num_threads(cpu_threads(workers, self.hyp["threads"], self.dist.world_size))
+        init_seeds(int(self.hyp["seed"]))
+        data = load_data_config(cfg["data"])
+        self.imgsz, self.epochs = int(self.hyp["imgsz"]), int(self.hyp["epochs"])
+        model_cfg = cfg["model"]
+        model = build_model(
+            model_cfg["cfg"], nc=data.nc, scale=model_cfg.get("scale"), names=data.names
+        )
+        self.channels_last = bool(self.hyp["channels_last"])
+        fmt = torch.channels_last if self.channels_last else torch.contiguous_format
+        model = model.to(self.device, memory_format=fmt)
+        self.model_yaml = model.config()
+        self.criterion = model.head.build_loss({**self.hyp["loss"], "imgsz": self.imgsz})
+        self.criterion = self.criterion.to(self.device)
+        self.loss_names = tuple(model.head.loss_names)
+        stride = int(model.stride.max())
+        self.train_set = build_dataset(
+            data, "train", self.imgsz, augment=cfg["augment"], training=True, stride=stride
+        )
+        batch, seed = int(self.hyp["batch"]), int(self.hyp["seed"])
+        self.train_loader = build_dataloader(
+            self.train_set, batch, workers, True, seed, self.dist.rank, self.dist.world_size
+        )
+        self.validator = None
+        if self.main:
+            val_set = build_dataset(data, "val", self.imgsz, training=False, stride=stride)
+            loader = build_dataloader(val_set, batch * 2, workers, shuffle=False, seed=seed)
+            self.validator = Validator(
+                loader, data.names, self.device, self.hyp["val_conf"], self.hyp["val_iou"],
+                self.hyp["max_det"],
+            )  # fmt: skip
+        self.accumulate, decay_scale = accumulation(
+            batch * self.dist.world_size, int(self.hyp["nbs"]), bool(self.hyp["accumulate"])
+        )
+        self.optimizer = build_optimizer(
+            model, self.hyp["optimizer"], float(self.hyp["lr0"]), float(self.hyp["momentum"]),
+            float(self.hyp["weight_decay"]) * decay_scale,
+        )  # fmt: skip
+        self.schedule = Schedule(self.hyp, len(self.train_loader), self.accumulate)
+        self.ema = (
+            ModelEMA(model, self.hyp["ema_decay"], self.hyp["ema_tau"]) if self.hyp["ema"] else None
+        )
+        self.amp = bool(self.hyp["amp"]) and self.device.type == "cuda"
+        self.scaler = torch.amp.GradScaler("cuda", enabled=self.amp)
+        self.model = dist.wrap(model, self.dist, self.device)
+        self.start_epoch, self.best_fitness, self.best_epoch = 0, -1.0, -1
+        self.epoch, self.stop, self.best_metrics = 0, False, {}
+        if resume is not None:
+            self._restore(resume)
+        self.csv = (
+            ResultsCSV(run_dir / "results.csv", self.loss_names, self.start_epoch)
+            if self.main
+            else None
+        )
+
+    # ------------------------------------------------------------------ state
+    def _restore(self, ckpt: dict[str, Any]) -> None:
+        unwrap(self.model).load_state_dict(ckpt["state_dict"])
+        self.optimizer.load_state_dict(ckpt["optimizer"])
+        if self.ema is not None and ckpt.get("ema"):
+            self.ema.load_state_dict(ckpt["ema"], ckpt.get("updates", 0))
+        if ckpt.get("scaler"):
+            self.scaler.load_state_dict(ckpt["scaler"])
+        if ckpt.get("rng"):
+            set_rng_state(ckpt["rng"])
+        self.start_epoch = int(ckpt["epoch"]) + 1
+        self.best_fitness = float(ckpt.get("best_fitness") or -1.0)
+        self.best_epoch = int(ckpt.get("best_epoch", -1))
+        self.best_metrics = dict(ckpt.get("best_metrics") or {})
+        if self.start_epoch >= self.epochs:
+            raise TrainingError(f"nothing to resume: the run already finished {self.epochs} epochs")
+
+    def _payload(self, epoch: int, metrics: dict[str, Any], full: bool) -> dict[str, Any]:
+        model = unwrap(self.model)
+        return {
+            "model_yaml": self.model_yaml,
+            "state_dict": {k: v.detach().cpu() for k, v in model.state_dict().items()},
+            "ema": {k: v.cpu() for k, v in self.ema.state_dict().items()} if self.ema else None,
+            "updates": self.ema.updates if self.ema else 0,
+            "names": dict(model.names),
+            "imgsz": self.imgsz,
+            "epoch": epoch,
+            "best_fitness": self.best_fitness,
+            "best_epoch": self.best_epoch,
+            "best_metrics": _scalars(self.best_metrics),
+            "metrics": _scalars(metrics),
+            "train_cfg": self.cfg,
+            "optimizer": self.optimizer.state_dict() if full else None,
+            "scaler": self.scaler.state_dict() if full and self.amp else None,
+            "rng": rng_state() if full else None,
+        }
+
+    def eval_model(self) -> nn.Module:
+        """The model validation measures (the EMA when enabled)."""
+        return self.ema.ema if self.ema is not None else unwrap(self.model)
+
+    def _fire(self, event: str) -> None:
+        for fn in self.callbacks.get(event, []):
+            fn(self)
+
+    # ------------------------------------------------------------------ loop
+    def train_epoch(self, epoch: int) -> tuple[np.ndarray, int]:
+        """One pass over the training loader; returns (mean loss items, images seen)."""
+        self.model.train()
+        self.train_set.set_epoch(epoch, self.epochs)
+        nb = len(self.train_loader)
+        sums, n_images, last_step = np.zeros(len(self.loss_names)), 0, epoch * nb - 1
+        bar = progress(self.train_loader, nb, self.main)
+        for i, batch in enumerate(bar):
+            self.batch_index = i
+            self._fire("on_batch_start")
+            ni = i + nb * epoch
+            self.schedule.apply(self.optimizer, ni, epoch)
+            x = preprocess(batch["img"], self.device, self.channels_last)
+            targets = batch["targets"].to(self.device)
+            with torch.autocast(self.device.type, enabled=self.amp):
+                loss, items = self.criterion(self.model(x), targets)
+            items = items.detach().float().cpu().numpy()
+            if not (math.isfinite(float(loss.detach())) and np.isfinite(items).all()):
+                parts = ", ".join(f"{n}={v:.4g}" for n, v in zip(self.loss_names, items))
+                raise TrainingError(
+                    f"non-finite loss at epoch {epoch + 1}, batch {i + 1}/{nb} ({parts}); "
+                    "training stopped, the last good checkpoint is kept. Try a lower lr0, "
+                    "train.amp=false, or check the labels"
+                )
+            self.scaler.scale(loss * self.dist.world_size).backward()
+            if ni - last_step >= self.schedule.accumulate_at(ni) or i == nb - 1:
+                self.optimizer_step()
+                last_step = ni
+            sums += items
+            n_images += x.shape[0]
+            if self.main:
+                bar.set_description(
+                    describe(epoch, self.epochs, self.loss_names, sums / (i + 1), len(targets)),
+                    refresh=False,
+                )  # noqa: E501
+        return sums / max(nb, 1), n_images
+
+    def optimizer_step(self) -> None:
+        """Unscale, clip to ``clip_grad``, step, zero the gradients, update the EMA."""
+        self.scaler.unscale_(self.optimizer)
+        if self.hyp["clip_grad"]:
+            torch.nn.utils.clip_grad_norm_(self.model.parameters(), float(self.hyp["clip_grad"]))
+        self.scaler.step(self.optimizer)
+        self.scaler.update()
+        self.optimizer.zero_grad(set_to_none=True)
+        if self.ema is not None:
+            self.ema.update(self.model)
+
+    def fit(self) -> TrainResult:
+        """Train from ``start_epoch`` to ``epochs`` (or an early stop); rank 0 saves and logs."""
+        weights = self.run_dir / "weights" if self.main else None
+        last = best = None
+        if self.main:
+            last, best = weights / "last.pt", weights / "best.pt"
+        t_start, images, stopped_early, train_time = time.time(), 0, False, 0.0
+        epoch = self.start_epoch
+        for epoch in range(self.start_epoch, self.epochs):
+            self.epoch = epoch
+            self._fire("on_epoch_start")
+            t_epoch = time.time()
+            losses, n = self.train_epoch(epoch)
+            train_time += time.time() - t_epoch
+            images += n * self.dist.world_size
+            if self.dist.enabled:
+                dist.sync_buffers(self.model)
+            if self.ema is not None and self.dist.enabled:
+                dist.sync_buffers(self.ema.ema)
+            if self.main:
+                stopped_early |= self._end_epoch(epoch, losses, time.time() - t_start, last, best)
+            self._fire("on_epoch_end")
+            if dist.broadcast_flag(self.stop):
+                break
+        seconds = time.time() - t_start
+        self._fire("on_train_end")
+        return TrainResult(
+            run_dir=self.run_dir, last=last, best=best if best and best.is_file() else None,
+            metrics=self.best_metrics, epochs_run=epoch + 1 - self.start_epoch,
+            stopped_early=stopped_early, train_seconds=seconds,
+            images_per_second=images / max(train_time, 1e-9),
+        )  # fmt: skip
+
+    def _end_epoch(self, epoch: int, losses, seconds: float, last: Path, best: Path) -> bool:
+        """Validate, log, save ``last.pt`` (and ``best.pt``); True when patience ran out."""
+        model = unwrap(self.model)
+        bad = [k for k, v in model.state_dict().items() if v.is_floating_point() and not torch.isfinite(v).all()]  # noqa: E501  # fmt: skip
+        if bad:
+            raise TrainingError(
+                f"non-finite weights after epoch {epoch + 1} ({bad[0]}); training stopped, "
+                "the last good checkpoint is kept"
+            )
+        metrics: dict[str, Any] = {}
+        if epoch == self.epochs - 1 or (epoch + 1) % int(self.hyp["val_every"]) == 0:
+            metrics = self.validator.run(self.eval_model())
+            print(f"epoch {epoch + 1}/{self.epochs}  {metrics_line(metrics)}", flush=True)
+        improved = bool(metrics) and metrics["fitness"] > self.best_fitness
+        if improved:
+            self.best_fitness, self.best_epoch = metrics["fitness"], epoch
+            self.best_metrics = dict(metrics)
+        lr = next(g["lr"] for g in self.optimizer.param_groups if g["name"] == "weight")
+        self._log(epoch, losses, lr, metrics, seconds)
+        save_checkpoint(last, self._payload(epoch, metrics, full=True))
+        if improved:
+            save_checkpoint(best, self._payload(epoch, metrics, full=False))
+        patience = int(self.hyp["patience"])
+        if patience and self.best_epoch >= 0 and epoch - self.best_epoch >= patience:
+            print(f"early stop: no improvement for {patience} epochs", flush=True)
+            self.stop = True
+            return True
+        return False
+
+    def _log(self, epoch: int, losses, lr: float, metrics: dict, seconds: float) -> None:
+        from fruitnet.engine.logger import METRIC_COLUMNS
+
+        row: dict[str, Any] = {"epoch": epoch + 1, "lr": float(lr), "time": round(seconds, 1)}
+        row.update({f"train/{n}": float(v) for n, v in zip(self.loss_names, losses)})
+        row.update({c: float(metrics[k]) for c, k in METRIC_COLUMNS.items() if k in metrics})
+        self.csv.append(row)
+
+
+def _scalars(metrics: Mapping[str, Any]) -> dict[str, float]:
+    """The float entries of a metrics dict (what a weights-only checkpoint may hold)."""
+    return {k: float(v) for k, v in metrics.items() if isinstance(v, (int, float, np.floating))}
+
+
+def train(
+    config: str | Path | Mapping[str, Any] | None = None,
+    overrides: Iterable[str] = (),
+    *,
+    resume: str | Path | None = None,
+    callbacks: Mapping[str, Iterable[Callback]] | None = None,
+) -> TrainResult:
+    """Train an experiment (or continue one) and return where it went and how it did.
+
+    Args:
+        config: Experiment YAML, model YAML, mapping, or ``None`` for the defaults.
+        overrides: ``key=value`` strings (``epochs=5``, ``train.batch=8``, ``scale=s``, ...).
+        resume: A ``last.pt`` to continue from (its saved config is used; ``config`` ignored).
+        callbacks: See :class:`Trainer`.
+
+    Returns:
+        A :class:`TrainResult` (run folder, checkpoints, best metrics, speed).
+
+    Raises:
+        ConfigError, DataConfigError, CheckpointError: Bad inputs (one-line messages).
+        TrainingError: A non-finite loss (the last good ``last.pt`` is kept).
+    """
+    from fruitnet.data import ensure_default_dataset
+
+    ckpt = None
+    if resume is not None:
+        ckpt = load_checkpoint(resume)
+        cfg = ckpt["train_cfg"]
+        run_dir = Path(resume).resolve().parent.parent
+    else:
+        cfg = load_experiment(config, overrides)
+        if not cfg.get("data"):
+            cfg["data"] = str(ensure_default_dataset())
+        run_dir = None
+    info = dist.from_env()
+    if info.is_main and run_dir is None:
+        hyp = cfg["train"]
+        run_dir = increment_run_dir(hyp["project"], hyp["name"], bool(hyp["exist_ok"]))
+        cfg["train"]["name"] = run_dir.name
+    if info.is_main:
+        (run_dir / "config.yaml").write_text(yaml.safe_dump(cfg, sort_keys=False))
+    trainer = Trainer(cfg, run_dir if info.is_main else None, callbacks, ckpt)
+    try:
+        result = trainer.fit()
+        if info.is_main and cfg["train"]["plots"]:
+            from fruitnet.engine.plots_training import final_plots
+
+            final_plots(trainer, result)
+    finally:
+        dist.cleanup()
+    return result
