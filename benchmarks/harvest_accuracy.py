@@ -3,9 +3,9 @@
 Renders scenes with :func:`fruitnet.data.synthetic.render_scene` (in memory) and reports:
 
 * diameter: relative error of ``estimate_diameter`` (GT amodal and visible boxes) against
-  OpenCV's ``minEnclosingCircle`` and ``fitEllipse`` on the same edge points, the millimetre
-  error with the rendered depth and exact intrinsics (centre- and surface-depth conventions) and
-  the time per fruit on one core;
+  OpenCV's ``minEnclosingCircle`` and ``fitEllipse`` on the same edge points, and the millimetre
+  error with the rendered depth and exact intrinsics (centre- and surface-depth conventions);
+  the time per fruit is measured by ``benchmarks/diameter_speed.py``;
 * occlusion: RMSE of the colour, mask (GT visible mask) and fused estimates, overall and by
   band, with fusion weights calibrated on one split and reported on another;
 * calyx pose (tomato): angle error and grasp-point error with GT boxes, and the calyx matcher;
@@ -101,57 +101,6 @@ def roi_of(image: np.ndarray, box, margin: float = 0.1) -> np.ndarray:
     x1, y1 = int(max(np.floor(box[0] - pad), 0)), int(max(np.floor(box[1] - pad), 0))
     x2, y2 = int(min(np.ceil(box[2] + pad), w)), int(min(np.ceil(box[3] + pad), h))
     return np.ascontiguousarray(image[y1:y2, x1:x2])
-
-
-def best_time(fn, repeats: int) -> tuple[float, float]:
-    """Best of ``repeats`` runs as ``(cpu_seconds, wall_seconds)``.
-
-    CPU time (``process_time``, one thread) is the single-core cost even when other processes
-    share the machine; wall time is reported beside it. Best-of is the timeit convention.
-    """
-    cpu, wall = [], []
-    for _ in range(repeats):
-        c0, w0 = time.process_time(), time.perf_counter()
-        fn()
-        cpu.append(time.process_time() - c0)
-        wall.append(time.perf_counter() - w0)
-    return min(cpu), min(wall)
-
-
-def time_methods(image: np.ndarray, box, repeats: int) -> dict:
-    """``(cpu, wall)`` seconds per fruit: ours (whole estimate_diameter) vs. edges + OpenCV fits."""
-    roi = roi_of(image, box)
-    pts = extract_edges(roi).points.astype(np.float32)
-    if len(pts) < 5:
-        return {}
-    edges = np.array(best_time(lambda: extract_edges(roi), repeats))
-    return {
-        "ours": np.array(best_time(lambda: estimate_diameter(image, box), repeats)),
-        "edges_only": edges,
-        "mec": edges + best_time(lambda: cv2.minEnclosingCircle(pts), repeats),
-        "ellipse": edges + best_time(lambda: cv2.fitEllipse(pts), repeats),
-    }
-
-
-def bench_speed(args) -> dict:
-    """Time per fruit of 80-120 px (about 100 px across) on one core."""
-    rows = []
-    for kind in ("apple", "tomato"):
-        for image, _, gt, _ in scenes(kind, args.scenes, args.seed, args.imgsz):
-            for o in gt["objects"]:
-                if o["kind"] == "fruit" and o["labeled"] and 80 <= o["diameter_px"] <= 120:
-                    t = time_methods(image, o["amodal_box"], args.repeats)
-                    if t:
-                        rows.append(t)
-    out = {"n_fruits": len(rows), "clock": f"best of {args.repeats} per fruit, median of fruits"}
-    for m in ("ours", "edges_only", "mec", "ellipse"):
-        arr = np.array([r[m] for r in rows]) * 1e3
-        out[m] = {
-            "cpu_ms": float(np.median(arr[:, 0])),
-            "wall_ms": float(np.median(arr[:, 1])),
-            "cpu_ms_p90": float(np.percentile(arr[:, 0], 90)),
-        }
-    return out
 
 
 def bench_diameter(args) -> dict:
@@ -280,61 +229,78 @@ def angle_diff(a: float, b: float) -> float:
     return abs((a - b + 180.0) % 360.0 - 180.0)
 
 
+def grasp_errors(pose, f: dict) -> tuple[float, float]:
+    """Grasp-point error / true diameter: (a) vs. our line cut with the true circle,
+    (b) vs. the fully true points (true centre, perpendicular to the true pose vector)."""
+    ctr, r, d = np.array(f["center_px"]), f["radius_px"], f["diameter_px"]
+    g, origin = np.array(pose.grasp_px), np.array(pose.fruit_center_px)
+    v = np.array(pose.vector_px) / np.linalg.norm(pose.vector_px)
+    n = np.array([-v[1], v[0]])
+    o = origin - ctr
+    tb = o @ n
+    ts = -tb + np.array([1.0, -1.0]) * np.sqrt(max(tb * tb - (o @ o - r * r), 0.0))
+    on_line = origin + ts[:, None] * n
+    err_line = float(np.linalg.norm(g - on_line, axis=1).max() / d)
+    vt = np.array(f["pose_vector_px"]) / np.linalg.norm(f["pose_vector_px"])
+    tp = ctr + np.array([[1.0], [-1.0]]) * r * np.array([-vt[1], vt[0]])
+    err_true = min(np.linalg.norm(g - tp, axis=1).max(), np.linalg.norm(g - tp[::-1], axis=1).max())
+    return err_line, float(err_true / d)
+
+
 def bench_pose(args) -> dict:
-    angle, grasp_line, grasp_true, angle_fit, match_ok, match_n, vec3 = [], [], [], [], 0, 0, []
+    """GT amodal fruit and calyx boxes; fruit centre from the box or from the fitted circle."""
+    res = {k: {"angle": [], "grasp_line": [], "grasp_true": []} for k in ("fitted", "box")}
+    vec3, match_ok, match_n, cut = [], 0, 0, 0
     for image, depth, gt, cam in scenes("tomato", args.scenes, args.seed + 30_000, args.imgsz):
+        h, w = image.shape[:2]
         objs = {o["id"]: o for o in gt["objects"]}
         fruits = [o for o in gt["objects"] if o["kind"] == "fruit" and o["labeled"]]
         calyces = [o for o in gt["objects"] if o["kind"] == "calyx" and o["labeled"]]
         pairs = match_calyces([f["amodal_box"] for f in fruits], [c["amodal_box"] for c in calyces])
-        for fi, ci in pairs:
-            match_n += 1
-            match_ok += calyces[ci]["id"] == fruits[fi]["id"] + 1
+        match_n += len(pairs)
+        match_ok += sum(calyces[ci]["id"] == fruits[fi]["id"] + 1 for fi, ci in pairs)
         for f in fruits:
             c = objs.get(f["id"] + 1)
             if c is None or not f["calyx_visible"] or f["pose_angle_deg"] is None:
                 continue
-            pose = calyx_pose(f["amodal_box"], c["amodal_box"], depth=depth, camera=cam)
-            if not pose.valid:
-                angle.append(np.inf)
+            if not in_frame(f, w, h):  # the GT amodal box is clipped to the frame
+                cut += 1
                 continue
-            angle.append(angle_diff(pose.angle_deg, f["pose_angle_deg"]))
-            dia = estimate_diameter(image, f["amodal_box"])
-            if dia.valid:
-                fit = calyx_pose(f["amodal_box"], c["amodal_box"], fruit_center=dia.center_px)
-                angle_fit.append(angle_diff(fit.angle_deg, f["pose_angle_deg"]))
-            ctr, r, d = np.array(f["center_px"]), f["radius_px"], f["diameter_px"]
-            g = np.array(pose.grasp_px)
-            v = np.array(pose.vector_px) / np.linalg.norm(pose.vector_px)
-            n_mine = np.array([-v[1], v[0]])
-            # (a) the same line through our centre, cut with the true circle
-            o_ = np.array(pose.fruit_center_px) - ctr
-            tb = o_ @ n_mine
-            disc = tb * tb - (o_ @ o_ - r * r)
-            ts = -tb + np.array([1, -1]) * np.sqrt(max(disc, 0))
-            true_line = np.array(pose.fruit_center_px) + ts[:, None] * n_mine
-            grasp_line.append(float(np.abs(np.linalg.norm(g - true_line, axis=1)).max() / d))
-            # (b) fully true points: true centre, true perpendicular
-            vt = np.array(f["pose_vector_px"]) / np.linalg.norm(f["pose_vector_px"])
-            nt = np.array([-vt[1], vt[0]])
-            tp = ctr + np.array([[1], [-1]]) * r * nt
-            err = min(
-                np.linalg.norm(g - tp, axis=1).max(), np.linalg.norm(g - tp[::-1], axis=1).max()
-            )
-            grasp_true.append(float(err / d))
-            if pose.vector_cam_mm is not None:
+            dia = estimate_diameter(image, f["amodal_box"], depth, cam)
+            centre = dia.center_px if dia.valid else None
+            for key, fc in (("fitted", centre), ("box", None)):
+                pose = calyx_pose(f["amodal_box"], c["amodal_box"], fruit_center=fc)
+                r = res[key]
+                if not pose.valid:
+                    r["angle"].append(np.inf)
+                    continue
+                r["angle"].append(angle_diff(pose.angle_deg, f["pose_angle_deg"]))
+                e_line, e_true = grasp_errors(pose, f) if pose.grasp_px else (np.inf, np.inf)
+                r["grasp_line"].append(e_line)
+                r["grasp_true"].append(e_true)
+            z = dia.depth_mm if dia.valid else None
+            p3 = calyx_pose(f["amodal_box"], c["amodal_box"], None, depth, cam, None, centre, z)
+            if p3.vector_cam_mm is not None:
                 vec3.append(
-                    float(np.linalg.norm(np.subtract(pose.vector_cam_mm, f["pose_vector_cam_mm"])))
+                    float(np.linalg.norm(np.subtract(p3.vector_cam_mm, f["pose_vector_cam_mm"])))
                 )
-    return {
-        "angle_error_deg": stats(angle),
-        "angle_error_deg_fitted_centre": stats(angle_fit),
-        "grasp_error_vs_true_contour_on_our_line": stats(grasp_line),
-        "grasp_error_vs_true_points": stats(grasp_true),
-        "pose_vector_cam_error_mm": stats(vec3),
-        "matcher_accuracy": match_ok / max(match_n, 1),
-        "matched_pairs": match_n,
+    out = {
+        f"{key}_centre": {
+            "angle_error_deg": stats(r["angle"]),
+            "grasp_error_vs_true_contour_on_our_line": stats(r["grasp_line"]),
+            "grasp_error_vs_true_points": stats(r["grasp_true"]),
+        }
+        for key, r in res.items()
     }
+    out.update(
+        {
+            "pose_vector_cam_error_mm": stats(vec3),
+            "excluded_cut_by_frame": cut,
+            "matcher_accuracy": match_ok / max(match_n, 1),
+            "matched_pairs": match_n,
+        }
+    )
+    return out
 
 
 def bench_ripeness(args) -> dict:
@@ -364,14 +330,12 @@ def main() -> None:
     ap.add_argument("--scenes", type=int, default=40, help="scenes per kind and section")
     ap.add_argument("--imgsz", type=int, default=640)
     ap.add_argument("--seed", type=int, default=0)
-    ap.add_argument("--repeats", type=int, default=5, help="timing repeats (best of)")
-    ap.add_argument("--sections", default="speed,diameter,occlusion,pose,ripeness")
+    ap.add_argument("--sections", default="diameter,occlusion,pose,ripeness")
     ap.add_argument("--out", help="write the results as json")
     args = ap.parse_args()
     single_core()
     results = {"scenes_per_kind": args.scenes, "imgsz": args.imgsz}
     fns = {
-        "speed": bench_speed,
         "diameter": bench_diameter,
         "occlusion": bench_occlusion,
         "pose": bench_pose,

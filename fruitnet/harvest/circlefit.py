@@ -128,12 +128,14 @@ def ransac_circle(
     centers, radii = centers[ok], radii[ok]
     step = max(1, int(np.ceil(n / max_score_points)))
     sub_normals = None if normals is None else normals[::step]
-    support, outside = _support(
-        pts[::step], centers, radii, epsilon, sub_normals, normal_cos, signed, with_outside=True
-    )
-    score = support.sum(1)
-    if max_outside is not None:
-        score = np.where(outside.mean(1) <= max_outside, score, -1)
+    sub = pts[::step]
+    if max_outside is None:
+        score = _support(sub, centers, radii, epsilon, sub_normals, normal_cos, signed).sum(1)
+    else:
+        support, outside = _support(
+            sub, centers, radii, epsilon, sub_normals, normal_cos, signed, with_outside=True
+        )
+        score = np.where(outside.mean(1) <= max_outside, support.sum(1), -1)
         if score.max() < 0:
             return None
     best = int(np.argmax(score))
@@ -164,16 +166,21 @@ def _support(
     mean = pts.mean(0)
     p = (pts - mean).astype(np.float32)
     c = (centers - mean).astype(np.float32)
-    d2 = (p * p).sum(1)[None, :] - 2.0 * (c @ p.T) + (c * c).sum(1)[:, None]
+    d2 = c @ (-2.0 * p.T)  # in-place from here on: the [H, N] grid is the hot path
+    d2 += (p * p).sum(1)[None, :]
+    d2 += (c * c).sum(1)[:, None]
     lo = np.maximum(radii - epsilon, 0.0).astype(np.float32) ** 2
     hi = (radii + epsilon).astype(np.float32) ** 2
-    near = (d2 > lo[:, None]) & (d2 < hi[:, None])
+    near = d2 > lo[:, None]
+    near &= d2 < hi[:, None]
     if normals is not None:
         nrm = np.asarray(normals, np.float32)
-        dot = (p * nrm).sum(1)[None, :] - c @ nrm.T  # (p - c) · n
-        near &= dot * dot >= np.float32(normal_cos**2) * d2
+        dot = c @ (-nrm.T)
+        dot += (p * nrm).sum(1)[None, :]  # (p - c) · n
         if signed:
             near &= dot > 0
+        np.multiply(dot, dot, out=dot)
+        near &= dot >= np.float32(normal_cos**2) * d2
     if with_outside:
         return near, d2 >= hi[:, None]
     return near

@@ -125,6 +125,18 @@ def extract_edges(roi_rgb: np.ndarray, params: EdgeParams | None = None) -> Edge
     return EdgePoints(pts, normals, used)
 
 
+def _high_threshold(magnitude: np.ndarray, p: EdgeParams) -> float:
+    """Canny high threshold: ``high_percentile`` of the magnitudes, at least ``noise_factor``
+    times their median and ``min_high`` (percentiles from an integer histogram, which is an
+    order of magnitude faster than a partition)."""
+    if p.canny_high is not None:
+        return float(p.canny_high)
+    cdf = np.cumsum(np.bincount(magnitude.astype(np.int32).reshape(-1)))
+    median = float(np.searchsorted(cdf, 0.5 * cdf[-1])) + 0.5  # bin centres
+    pct = float(np.searchsorted(cdf, p.high_percentile / 100 * cdf[-1])) + 0.5
+    return max(pct, p.noise_factor * median, p.min_high)
+
+
 def _channel_edges(chan: np.ndarray, p: EdgeParams) -> tuple[np.ndarray, np.ndarray]:
     """CLAHE → blur → Canny on one uint8 channel; points ``[N, 2]`` and unit normals ``[N, 2]``."""
     h, w = chan.shape
@@ -136,14 +148,7 @@ def _channel_edges(chan: np.ndarray, p: EdgeParams) -> tuple[np.ndarray, np.ndar
     dy = cv2.Sobel(blur, cv2.CV_16S, 0, 1, ksize=3)
     gx, gy = dx.astype(np.float32), dy.astype(np.float32)
     magnitude = cv2.magnitude(gx, gy)
-    high = p.canny_high
-    if high is None:
-        # percentiles from an integer histogram: an order of magnitude faster than partition
-        counts = np.bincount(magnitude.astype(np.int32).reshape(-1))
-        cdf = np.cumsum(counts)
-        median = float(np.searchsorted(cdf, 0.5 * cdf[-1])) + 0.5  # bin centres
-        pct = float(np.searchsorted(cdf, p.high_percentile / 100 * cdf[-1])) + 0.5
-        high = max(pct, p.noise_factor * median, p.min_high)
+    high = _high_threshold(magnitude, p)
     low = p.low_ratio * high if p.canny_low is None else p.canny_low
     nz = cv2.findNonZero(cv2.Canny(dx, dy, low, high, L2gradient=True))
     if nz is None:

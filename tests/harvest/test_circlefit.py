@@ -78,3 +78,21 @@ def test_sigmoid_weights_symmetric_and_refine_drops_far_points():
     far = np.array([[0.0, 20.0], [5.0, 24.0]])  # inside the circle, far from it
     c, r, kept = sigmoid_refine(np.concatenate([arc, far]), np.array([0.5, -0.4]), 29.0)
     assert abs(r - 30) < 0.1 and not kept[-2:].any()
+
+
+def test_signed_normals_and_enclosure_for_mask_contours():
+    # contour of a disc (r 20 at the origin) bitten by a bigger disc (r 15 at x = 25): the
+    # bite is a concave arc whose outward normals point at the biting circle's centre
+    outer, n_outer = _circle_points(0.0, 0.0, 20.0, 400)
+    keep = np.hypot(outer[:, 0] - 25, outer[:, 1]) > 15
+    t = np.linspace(0, 2 * np.pi, 400)
+    bite = np.stack([25 + 15 * np.cos(t), 15 * np.sin(t)], 1)
+    inside = np.hypot(bite[:, 0], bite[:, 1]) < 20
+    bite_n = -np.stack([np.cos(t), np.sin(t)], 1)  # outward for the bitten mask
+    pts = np.concatenate([outer[keep], bite[inside]])
+    nrm = np.concatenate([n_outer[keep], bite_n[inside]])
+    fit = ransac_circle(pts, 1.0, normals=nrm, signed=True, max_outside=0.05)
+    assert abs(fit.radius - 20) < 0.5 and np.hypot(*fit.center) < 0.5
+    # a circle through the bite alone leaves most of the contour outside: rejected
+    only_bite = ransac_circle(pts, 1.0, radius_range=(10, 17), normals=nrm, max_outside=0.05)
+    assert only_bite is None

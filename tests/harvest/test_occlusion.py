@@ -112,3 +112,18 @@ def test_active_perception_rule(conf, occ, exploring, action):
     d = decide(conf, occ, exploring)
     assert d.action is action and d.reason
     assert d.to_dict()["action"] == action.value
+
+
+def test_fruit_hidden_by_another_fruit():
+    # a second red disc in front: the colour estimate cannot see it (same hue), the mask can,
+    # and the mask-contour circle must not lock on the occluder's concave arc
+    s = make_scene(radius=40.0, center=(150.0, 120.0))
+    yy, xx = np.mgrid[: s.image.shape[0], : s.image.shape[1]]
+    front = (xx - 200.0) ** 2 + (yy - 120.0) ** 2 <= 35.0**2
+    s.image[front] = (190, 30, 25)
+    visible = s.amodal & ~front
+    truth = 1 - visible.sum() / s.amodal.sum()
+    res = occlusion_rate(s.image, s.box, visible)
+    assert res.circle_source == "mask_fit"
+    assert abs(res.circle[2] - 40.0) < 0.7 and abs(res.mask - truth) < 0.02
+    assert truth > 0.15 and res.colour < 0.01  # the documented blind spot of the colour method
