@@ -1,10 +1,11 @@
-"""OnnxDetector: run an exported fruitnet model with ONNX Runtime, like the torch predictor.
+"""OnnxDetector: run an exported fruitnet model with ONNX Runtime, exactly like the torch predictor.
 
-Pre- and post-processing are the shared ones: the letterbox of :mod:`fruitnet.data.letterbox`
-(grey 114, centred), RGB float ``[0, 1]`` input, NMS and ``scale_boxes`` of
-:mod:`fruitnet.engine.postprocess`; everything the model needs (class names, input size, head
-output layout, whether NMS is in the graph) is read from the ONNX metadata written by
-:func:`fruitnet.engine.export.export_onnx`.
+:class:`OnnxDetector` is a :class:`~fruitnet.engine.predictor.Predictor` whose model is an ONNX
+Runtime session: image reading (paths, BGR or RGB arrays), the letterbox
+(:func:`fruitnet.data.letterbox.letterbox`), NMS and ``scale_boxes``
+(:mod:`fruitnet.engine.postprocess`) are the predictor's own code. What the model needs (class
+names, input size, head output layout, whether NMS is in the graph) is read from the ONNX
+metadata written by :func:`fruitnet.engine.export.export_onnx`.
 
 Models with in-graph NMS output ``[B, max_det, 6]`` and use the ``conf``/``iou`` they were
 exported with; ``conf`` given here only filters their rows further.
@@ -13,15 +14,18 @@ exported with; ``conf`` given here only filters their rows further.
 from __future__ import annotations
 
 import os
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 import torch
+import torch.nn as nn
 
 from fruitnet.data.letterbox import letterbox
 from fruitnet.engine.export import parse_metadata
-from fruitnet.engine.postprocess import non_max_suppression, scale_boxes
+from fruitnet.engine.postprocess import scale_boxes
+from fruitnet.engine.predictor import ImageInput, Predictor
 from fruitnet.engine.results import Detections
 
 
@@ -37,29 +41,36 @@ def session_options(threads: int | None = None) -> Any:
     return options
 
 
-def load_image(image: str | os.PathLike | np.ndarray) -> np.ndarray:
-    """An ``[H, W, 3]`` uint8 RGB image from a path (read with OpenCV) or an RGB array."""
-    if isinstance(image, np.ndarray):
-        if image.ndim != 3 or image.shape[2] != 3:
-            raise ValueError(f"expected an [H, W, 3] image, got shape {image.shape}")
-        return image
-    import cv2
+class OrtModule(nn.Module):
+    """An ONNX Runtime session behind the ``nn.Module`` call the predictor and validator use.
 
-    bgr = cv2.imread(str(image), cv2.IMREAD_COLOR)
-    if bgr is None:
-        raise FileNotFoundError(f"{image}: cannot read image")
-    return cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB)
+    ``forward(x)`` takes the float ``[B, 3, H, W]`` batch and returns ``output0`` as a tensor;
+    ``head.output_format``, ``names`` and ``stride`` come from the metadata, so
+    :class:`~fruitnet.engine.validator.Validator` can evaluate an exported model unchanged.
+    """
+
+    def __init__(self, session: Any, metadata: dict[str, Any]) -> None:
+        super().__init__()
+        self.session = session
+        self.names = dict(metadata["names"])
+        self.head = nn.Module()
+        self.head.output_format = str(metadata.get("output_format", "xywh_cls"))
+        self.register_buffer(
+            "stride", torch.tensor(metadata.get("strides", [8, 16, 32]), dtype=torch.float32)
+        )
+        self._probe = nn.Parameter(torch.zeros(1), requires_grad=False)  # validator reads a param
+        model_input = session.get_inputs()[0]
+        self.input_name = model_input.name
+        self.input_dtype = np.float16 if "float16" in model_input.type else np.float32
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        blob = x.detach().cpu().numpy().astype(self.input_dtype, copy=False)
+        out = self.session.run(None, {self.input_name: np.ascontiguousarray(blob)})[0]
+        return torch.from_numpy(np.asarray(out, dtype=np.float32))
 
 
-def prepare_input(image: np.ndarray, imgsz: tuple[int, int]) -> tuple[torch.Tensor, dict]:
-    """Letterbox an RGB uint8 image to ``imgsz`` → float ``[1, 3, H, W]`` in ``[0, 1]``."""
-    boxed, _, _, ratio_pad = letterbox(image, imgsz)
-    tensor = torch.from_numpy(np.ascontiguousarray(boxed.transpose(2, 0, 1)))
-    return tensor.unsqueeze(0).float().div_(255), {"shape": image.shape[:2], "ratio_pad": ratio_pad}
-
-
-class OnnxDetector:
-    """An exported detector behind the same ``predict(image) -> Detections`` call as the torch one.
+class OnnxDetector(Predictor):
+    """An exported detector behind the torch predictor's ``predict(image) -> Detections``.
 
     Args:
         path: The ``.onnx`` file (written by ``tools/export.py``).
@@ -71,7 +82,7 @@ class OnnxDetector:
 
     Attributes:
         names: Class id → name from the metadata.
-        imgsz: Network input ``(H, W)`` the image is letterboxed to.
+        input_hw: Network input ``(H, W)`` the image is letterboxed to.
         has_nms: True if the graph ends in NMS.
         metadata: All decoded metadata.
 
@@ -95,62 +106,63 @@ class OnnxDetector:
         self.path = Path(path)
         if not self.path.is_file():
             raise FileNotFoundError(f"{self.path}: ONNX model not found")
-        self.session = ort.InferenceSession(
+        session = ort.InferenceSession(
             str(self.path),
             sess_options=session_options(threads),
             providers=providers or ["CPUExecutionProvider"],
         )
-        props = self.session.get_modelmeta().custom_metadata_map
-        self.metadata = parse_metadata(dict(props), str(self.path))
-        self.names: dict[int, str] = self.metadata["names"]
-        imgsz = self.metadata["imgsz"]
-        self.imgsz = (int(imgsz[0]), int(imgsz[-1]))
+        self.metadata = parse_metadata(dict(session.get_modelmeta().custom_metadata_map), str(path))
+        self.model = OrtModule(session, self.metadata)
+        self.device = torch.device("cpu")
+        self.names = dict(self.metadata["names"])
+        h, w = self.metadata["imgsz"][0], self.metadata["imgsz"][-1]
+        self.input_hw = (int(h), int(w))
+        self.imgsz = max(self.input_hw)
         self.has_nms = bool(self.metadata["nms"])
         self.output_format = str(self.metadata.get("head_output_format", "xywh_cls"))
-        model_input = self.session.get_inputs()[0]
-        self.input_name = model_input.name
-        self.input_dtype = np.float16 if "float16" in model_input.type else np.float32
         self.conf, self.iou, self.max_det = float(conf), float(iou), int(max_det)
 
-    def preprocess(self, image: str | os.PathLike | np.ndarray) -> tuple[np.ndarray, dict]:
-        """Letterboxed ``[1, 3, H, W]`` input and the info that maps boxes back to the image."""
-        tensor, info = prepare_input(load_image(image), self.imgsz)
-        return tensor.numpy().astype(self.input_dtype, copy=False), info
+    @property
+    def session(self) -> Any:
+        """The ONNX Runtime ``InferenceSession``."""
+        return self.model.session
 
-    def infer(self, blob: np.ndarray) -> np.ndarray:
-        """Run the session on a preprocessed batch; returns ``output0``."""
-        return self.session.run(None, {self.input_name: blob})[0]
+    def preprocess(self, images: Sequence[np.ndarray]) -> tuple[torch.Tensor, list[tuple]]:
+        """The predictor's letterbox, to the exported ``(H, W)`` (which may be non-square)."""
+        if self.input_hw[0] == self.input_hw[1]:
+            return super().preprocess(images)
+        batch, ratio_pads = [], []
+        for img in images:
+            boxed, _, _, ratio_pad = letterbox(np.ascontiguousarray(img), self.input_hw)
+            batch.append(torch.from_numpy(np.ascontiguousarray(boxed.transpose(2, 0, 1))))
+            ratio_pads.append(ratio_pad)
+        return torch.stack(batch).float().div_(255), ratio_pads
 
-    def postprocess(self, output: np.ndarray, info: dict) -> list[Detections]:
-        """Per-image :class:`Detections` in original pixels from ``output0`` of a batch."""
-        pred = torch.from_numpy(np.asarray(output, dtype=np.float32))
-        if self.has_nms:
-            rows = [p[p[:, 4] > self.conf][: self.max_det] for p in pred]
-        else:
-            rows = non_max_suppression(
-                pred, self.output_format, conf=self.conf, iou=self.iou, max_det=self.max_det
-            )
+    def predict_batch(self, images: Sequence[ImageInput], bgr: bool = True) -> list[Detections]:
+        """Detect objects in several images; see :meth:`Predictor.predict_batch`."""
+        if not self.has_nms:
+            return super().predict_batch(images, bgr=bgr)
+        rgb = [self._to_rgb(im, bgr) for im in images]
+        if not rgb:
+            return []
+        x, ratio_pads = self.preprocess(rgb)
         out = []
-        for det in rows:
-            boxes = scale_boxes(det[:, :4], info["shape"], ratio_pad=info["ratio_pad"])
+        for img, det, rp in zip(rgb, self.model(x), ratio_pads):
+            det = det[det[:, 4] > self.conf][: self.max_det]
+            boxes = scale_boxes(det[:, :4], img.shape[:2], ratio_pad=rp)
             out.append(
                 Detections(
                     boxes.numpy(),
                     det[:, 4].numpy(),
                     det[:, 5].numpy().astype(np.int64),
                     dict(self.names),
-                    image_shape=tuple(info["shape"]),
+                    image_shape=tuple(img.shape[:2]),
                 )
             )
         return out
 
-    def predict(self, image: str | os.PathLike | np.ndarray) -> Detections:
-        """Detect objects in one image (a path, or an ``[H, W, 3]`` uint8 array)."""
-        blob, info = self.preprocess(image)
-        return self.postprocess(self.infer(blob), info)[0]
-
-    __call__ = predict
-
     def __repr__(self) -> str:
         kind = "NMS in graph" if self.has_nms else self.output_format
-        return f"OnnxDetector({self.path.name}, imgsz={self.imgsz}, nc={len(self.names)}, {kind})"
+        return (
+            f"OnnxDetector({self.path.name}, imgsz={self.input_hw}, nc={len(self.names)}, {kind})"
+        )

@@ -1,6 +1,6 @@
 """INT8 static quantisation of an exported detector (ONNX Runtime, QDQ format, per-channel).
 
-Calibration images are letterboxed exactly as at inference (:func:`prepare_input`) and fed to
+Calibration images are letterboxed exactly as at inference (the predictor's letterbox) and fed to
 ``onnxruntime.quantization.quantize_static``. The head's decode (DFL softmax/projection, anchor
 offsets, stride scaling, sigmoid, the final concat of pixel boxes with [0, 1] scores) and any
 in-graph NMS stay float: one int8 scale cannot hold 640-pixel boxes and 0.01 score steps in the
@@ -58,13 +58,18 @@ class _CalibrationReader:
         self._iter: Iterator[Path] = iter(images)
 
     def get_next(self) -> dict[str, np.ndarray] | None:
-        from fruitnet.deploy.onnx_detector import load_image, prepare_input
+        import cv2
+
+        from fruitnet.data.letterbox import letterbox
+        from fruitnet.engine.predictor import read_image
 
         path = next(self._iter, None)
         if path is None:
             return None
-        tensor, _ = prepare_input(load_image(path), self.imgsz)
-        return {self.input_name: tensor.numpy()}
+        rgb = cv2.cvtColor(read_image(path), cv2.COLOR_BGR2RGB)
+        boxed, _, _, _ = letterbox(rgb, self.imgsz)  # as OnnxDetector.preprocess
+        blob = boxed.transpose(2, 0, 1)[None].astype(np.float32) / 255
+        return {self.input_name: np.ascontiguousarray(blob)}
 
     def rewind(self) -> None:
         self._iter = iter(self.images)

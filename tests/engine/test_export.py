@@ -156,23 +156,30 @@ def _calibrated_detector(config: str, image: np.ndarray) -> nn.Module:
     return model
 
 
-def test_onnx_detector_with_and_without_nms_agree(tmp_path):
+def test_onnx_detector_with_and_without_nms_agree_with_torch_predictor(tmp_path):
     from fruitnet.data.synthetic import render_scene
     from fruitnet.deploy import OnnxDetector
+    from fruitnet.engine.predictor import Predictor
 
     image, _, _ = render_scene(3, imgsz=320)
     image = np.ascontiguousarray(np.concatenate((image, image[:, :80]), 1))  # 320×400, padded
     model = _calibrated_detector("yolov8n.yaml", np.ascontiguousarray(image[:, :320]))
     raw = export_onnx(copy.deepcopy(model), tmp_path / "raw.onnx", imgsz=320, dynamic=True)
+    torch_det = Predictor(copy.deepcopy(model).fuse(), imgsz=320).predict(image, bgr=False)
     nms = export_onnx(model, tmp_path / "nms.onnx", imgsz=320, nms=True, dynamic=True)
-    a = OnnxDetector(raw).predict(image)
-    b = OnnxDetector(nms).predict(image)
+    a = OnnxDetector(raw).predict(image, bgr=False)
+    b = OnnxDetector(nms).predict(image[..., ::-1])  # BGR by default, like the predictor
     assert len(a) == len(b) > 5
     assert a.image_shape == b.image_shape == (320, 400)
     assert np.array_equal(a.classes, b.classes)
     assert np.abs(a.boxes - b.boxes).max() < 1e-3 and np.abs(a.scores - b.scores).max() < TOL
     assert (a.boxes[:, [0, 2]] <= 400).all() and (a.boxes[:, [1, 3]] <= 320).all()
     assert a.names == {0: "0", 1: "1", 2: "2"}
+    # Same pipeline as the torch predictor. This random model's float32 noise floor (torch vs
+    # float64) is ~3e-3 px, so boxes are compared at 1e-2 here; trained weights: @slow test below.
+    assert len(torch_det) == len(a) and np.array_equal(torch_det.classes, a.classes)
+    assert np.abs(torch_det.boxes - a.boxes).max() < 1e-2
+    assert np.abs(torch_det.scores - a.scores).max() < TOL
 
 
 def _trained_weights() -> Path | None:
@@ -196,8 +203,8 @@ def test_nms_export_matches_torch_predictor_on_trained_model(tmp_path):
     image = np.ascontiguousarray(image[:, :400])
     predictor = fruitnet.load(weights)
     onnx_path = fruitnet.engine.export.export(weights, out=tmp_path / "t.onnx", nms=True)
-    want = predictor.predict(image)
-    got = OnnxDetector(onnx_path).predict(image)
+    want = predictor.predict(image, bgr=False)
+    got = OnnxDetector(onnx_path).predict(image, bgr=False)
     print(f"{weights}: {len(want)} torch / {len(got)} onnx detections")
     assert len(want) == len(got) > 0
     assert np.array_equal(want.classes, got.classes)
