@@ -9,6 +9,7 @@ Example::
 
 from __future__ import annotations
 
+import inspect
 from collections.abc import Callable, Iterable
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -101,6 +102,20 @@ def _note(rec: FruitRecord, step: str, reason: str) -> None:
         rec.notes.append(f"{step}: {reason}")
 
 
+def _rgb_predict(predict: Callable) -> Callable[[np.ndarray], Detections]:
+    """``predict`` called with RGB frames: a detector with a ``bgr`` flag (fruitnet's torch
+    ``Predictor`` reads arrays as BGR by default) is told the frame is RGB."""
+    if not callable(predict):
+        raise TypeError("HarvestPipeline: detector needs .predict(image) or to be callable")
+    try:
+        takes_bgr = "bgr" in inspect.signature(predict).parameters
+    except (TypeError, ValueError):  # builtins without a signature
+        takes_bgr = False
+    if takes_bgr:
+        return lambda image: predict(image, bgr=False)
+    return predict
+
+
 def _is_calyx(name: str) -> bool:
     return "calyx" in name.lower() or "sepal" in name.lower()
 
@@ -110,7 +125,8 @@ class HarvestPipeline:
 
     Args:
         detector: An object with ``.predict(image) -> Detections`` or a callable returning
-            :class:`~fruitnet.engine.results.Detections`.
+            :class:`~fruitnet.engine.results.Detections`. Frames are RGB; a ``predict`` with a
+            ``bgr`` keyword (fruitnet's torch ``Predictor``) is called with ``bgr=False``.
         camera: Intrinsics, or a path to a camera file (needed for mm and 3-D outputs).
         steps: Subset of :data:`STEPS` to run (default: all).
         hand_eye: Camera mounting, for base-frame outputs.
@@ -142,9 +158,7 @@ class HarvestPipeline:
         ripeness: RipenessParams | None = None,
         perception: PerceptionParams | None = None,
     ) -> None:
-        self.predict = detector.predict if hasattr(detector, "predict") else detector
-        if not callable(self.predict):
-            raise TypeError("HarvestPipeline: detector needs .predict(image) or to be callable")
+        self.predict = _rgb_predict(detector.predict if hasattr(detector, "predict") else detector)
         if isinstance(camera, (str, Path)):
             camera = Intrinsics.from_file(camera)
         self.camera = camera

@@ -135,3 +135,16 @@ def test_tool_missing_files_exit_2_with_one_line(tmp_path, capsys, flag):
     assert tool.main(argv) == 2
     err = capsys.readouterr().err.strip()
     assert len(err.splitlines()) == 1 and "not found" in err and flag in err
+
+
+def test_detectors_with_a_bgr_flag_are_told_the_frame_is_rgb():
+    s = tomato()
+    seen = {}
+
+    class BgrDefault(FakeDetector):
+        def predict(self, image, bgr=True):
+            seen["bgr"] = bgr
+            return super().predict(image)
+
+    HarvestPipeline(BgrDefault(s), steps=["decision"])(s.image)
+    assert seen["bgr"] is False
