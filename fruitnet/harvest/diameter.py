@@ -1,8 +1,10 @@
 """Fruit diameter from a detection box (seed 003, §2.5: "YOLOv5-RACF").
 
-Pipeline: ROI (box plus a margin) → one channel → CLAHE → Gaussian blur → Canny → edge points
-(:mod:`fruitnet.harvest.edges`) → vectorised RANSAC circle → sigmoid-weighted refinement →
-least-squares refit (:mod:`fruitnet.harvest.circlefit`).
+Pipeline: ROI (box plus a margin) → channel(s) (Lab L*, a*, b* pooled by default; grey as in the
+seed on request) → CLAHE → Gaussian blur → Canny → edge points (:mod:`fruitnet.harvest.edges`) →
+vectorised RANSAC circle → sigmoid-weighted refinement → least-squares refit
+(:mod:`fruitnet.harvest.circlefit`). With ``source="mask"`` and a fruit mask, the mask's contour
+replaces the image edges (outward normals, and the mask must lie inside the circle).
 
 Millimetres: ``D_mm = D_px · Z_c / f`` with ``f`` the mean focal length and ``Z_c`` the depth of
 the fruit *centre*. A depth camera sees the surface, which on the line of sight through the centre

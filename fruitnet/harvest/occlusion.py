@@ -1,9 +1,10 @@
 """Occlusion rate of a detected fruit (seed 000, §2.1.2) and calibration of its fusion weights.
 
 Both estimates compare what is visible with a *reference disc*, the fruit's full (amodal) extent:
-the circle fitted by :func:`fruitnet.harvest.diameter.estimate_diameter` (or one passed in), or,
-when no circle can be fitted, the minimum enclosing circle of the fruit pixels. Disc pixels are
-those of the image whose centres lie inside the circle.
+one passed in, else the circle :func:`fruitnet.harvest.diameter.estimate_diameter` fits on the
+mask contour (when a mask is given) or on the image edges, or, when no circle can be fitted, the
+minimum enclosing circle of the fruit pixels. Disc pixels are those of the image whose centres
+lie inside the circle.
 
 Colour estimate (seed eq. 1, ``ρ = min(1, 1 - k P_f / P_circle + α_r1)``): ``P_f`` is the number
 of fruit-coloured disc pixels (HSV inside ``hue_ranges`` with ``S, V`` in range; OpenCV hue is
@@ -18,11 +19,12 @@ instance mask, ``p0`` disc pixels outside it. The seed's deviation factor starts
     ρ_raw  = p0 / (p0 + p1)
     ρ_mask = clip(ρ_raw + α_r2 · (pivot - ρ_raw), 0, 1)      (seed: α_r2 = 0.1, pivot = 0.6)
 
-The seed counts against the box, whose corners are never fruit, hence its positive bias term;
-counting against the disc leaves no such bias, so the default here is ``α_r2 = 0`` (set 0.1 for
-the seed's behaviour). Each estimate and the fused value below ``negligible`` (6 %) become
-``negligible_value`` (0.1 %), as in the seed. Fused: ``w_c ρ_colour + w_m ρ_mask`` (0.6 / 0.4),
-or whichever estimate exists; :func:`calibrate_occlusion` grid-searches ``w_c`` like the seed.
+The seed counts against the box, whose corners are never fruit, and leans on ``α_r2`` to correct
+the result; counting against the disc makes ``ρ_raw`` the occlusion rate itself, so the default
+here is ``α_r2 = 0`` (set 0.1 for the seed's behaviour). Each estimate and the fused value
+below ``negligible`` (6 %) become ``negligible_value`` (0.1 %), as in the seed. Fused:
+``w_c ρ_colour + w_m ρ_mask`` (0.6 / 0.4), or whichever estimate exists;
+:func:`calibrate_occlusion` grid-searches ``w_c`` like the seed.
 """
 
 from __future__ import annotations
