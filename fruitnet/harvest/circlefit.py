@@ -10,8 +10,9 @@ outliers"):
     Y_i = 1 / (1 + exp(α · (|d_i - r| - ε)))
 
 ``Y_i > 0.5`` exactly when ``|d_i - r| < ε``; the kept points are refitted by weighted
-least squares with weights ``Y_i`` (algebraic Kåsa fit, then Gauss-Newton steps on the geometric
-distance), and the weights are recomputed from the new circle a few times.
+least squares with weights ``Y_i`` (algebraic Kåsa fit), the weights are recomputed from the new
+circle a few times, and a final Gauss-Newton refit on the geometric distance removes the algebraic
+fit's bias.
 """
 
 from __future__ import annotations
@@ -265,6 +266,10 @@ def sigmoid_refine(
 ) -> tuple[np.ndarray, float, np.ndarray]:
     """Re-weight points with :func:`sigmoid_weights`, keep ``Y > 0.5`` and refit, ``rounds`` times.
 
+    Each round refits by weighted Kåsa least squares (one 3×3 solve); with ``geometric`` the last
+    kept points are then refitted once by Gauss-Newton on the geometric distance, which removes
+    the algebraic fit's small bias at a fraction of the cost of iterating it every round.
+
     Returns:
         ``(center, radius, kept)`` where ``kept`` is the bool mask of the last round. The input
         circle is returned unchanged if a round keeps fewer than 3 points.
@@ -272,19 +277,16 @@ def sigmoid_refine(
     pts = np.asarray(points, np.float64).reshape(-1, 2)
     c, r = np.asarray(center, np.float64), float(radius)
     kept = np.zeros(len(pts), bool)
-    first = True
     for _ in range(rounds):
         y = sigmoid_weights(pts, c, r, alpha, epsilon)
         keep = y > 0.5
         if keep.sum() < 3:
             break
-        kept = keep
-        if first or not geometric:  # afterwards Gauss-Newton from the previous circle suffices
-            fit = fit_circle_kasa(pts[keep], y[keep])
-            if fit is None:
-                break
-            c, r = fit
-            first = False
-        if geometric:
-            c, r = fit_circle_geometric(pts[keep], c, r, y[keep])
+        fit = fit_circle_kasa(pts[keep], y[keep])
+        if fit is None:
+            break
+        kept, (c, r) = keep, fit
+    if geometric and kept.sum() >= 3:
+        y = sigmoid_weights(pts[kept], c, r, alpha, epsilon)
+        c, r = fit_circle_geometric(pts[kept], c, r, y)
     return c, r, kept

@@ -308,12 +308,13 @@ def fruit_depth(
     y1, y2 = max(int(np.floor(center[1] - reach)), 0), min(int(np.ceil(center[1] + reach)) + 1, h)
     if x2 <= x1 or y2 <= y1:
         return None
-    patch = np.asarray(depth[y1:y2, x1:x2], np.float64)
-    yy, xx = np.mgrid[y1:y2, x1:x2]
-    rho = np.hypot(xx - center[0], yy - center[1]) / max(radius, 1e-9)
-    use = valid_depth(patch) & (rho < depth_radius)
+    step = max(1, int(reach // 24))  # depth is smooth: about 50 x 50 samples are plenty
+    patch = np.asarray(depth[y1:y2:step, x1:x2:step], np.float64)
+    yy, xx = np.ogrid[y1:y2:step, x1:x2:step]
+    rho2 = ((xx - center[0]) ** 2 + (yy - center[1]) ** 2) / max(radius, 1e-9) ** 2
+    use = valid_depth(patch) & (rho2 < depth_radius**2)
     if mask is not None:
-        on_fruit = use & np.asarray(mask[y1:y2, x1:x2], bool)
+        on_fruit = use & np.asarray(mask[y1:y2:step, x1:x2:step], bool)
         if on_fruit.sum() >= min_pixels:
             use = on_fruit
     if use.sum() < min_pixels:
@@ -321,7 +322,7 @@ def fruit_depth(
     z = patch[use]
     if reference == "surface":
         return float(np.median(z))
-    scale = 1.0 - (radius / focal) * np.sqrt(np.clip(1.0 - rho[use] ** 2, 0.0, 1.0))
+    scale = 1.0 - (radius / focal) * np.sqrt(np.clip(1.0 - rho2[use], 0.0, 1.0))
     return float(np.median(z / scale))
 
 

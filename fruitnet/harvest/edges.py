@@ -2,8 +2,9 @@
 
 This is the image half of seed 003's diameter method (§2.5). Two additions over the seed, both
 switchable. The channel: the seed uses grey, but red fruit and green leaves have almost the same
-luminance, so the default ``"multi"`` runs the chain on each of Lab's L*, a* and b* channels and
-pools their edge points (on the synthetic orchard this halves the median diameter error of grey);
+luminance, so the default ``"multi"`` runs the chain on each of three opponent channels (grey,
+red-green, yellow-blue: :func:`opponent_channels`) and pools their edge points (on the synthetic
+orchard this cuts the median diameter error of grey alone by about 3x);
 ``"auto"`` instead picks the one channel of grey / a* / b* that best separates the box centre from
 its border. And sub-pixel edge positions (parabolic peak of the gradient magnitude along the
 gradient), which remove the half-pixel quantisation of Canny. Canny's thresholds default to a
@@ -17,7 +18,14 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-__all__ = ["EdgePoints", "EdgeParams", "extract_edges", "mask_edges", "roi_channel"]
+__all__ = [
+    "EdgeParams",
+    "EdgePoints",
+    "extract_edges",
+    "mask_edges",
+    "opponent_channels",
+    "roi_channel",
+]
 
 _CHANNELS = ("gray", "lab_a", "lab_b")
 
@@ -27,8 +35,8 @@ class EdgeParams:
     """Parameters of :func:`extract_edges`.
 
     Attributes:
-        channel: ``"multi"`` (L*, a*, b* pooled), ``"gray"`` (seed 003), ``"lab_a"``,
-            ``"lab_b"`` or ``"auto"``.
+        channel: ``"multi"`` (grey and two colour-opponent channels pooled), ``"gray"``
+            (seed 003), ``"lab_a"``, ``"lab_b"`` or ``"auto"`` (the best single one of those).
         clahe_clip: CLAHE clip limit.
         clahe_tiles: CLAHE tile grid (per side).
         blur_kernel: Gaussian kernel size (odd).
@@ -76,6 +84,19 @@ class EdgePoints:
     signed: bool = False
 
 
+# grey, red-green and yellow-blue opponents (offset to mid-grey): Lab's axes without its gamma
+# and cube root. One cv2.transform, no lookup tables: in the loop over fruits cvtColor(RGB2LAB)
+# cost about a millisecond per ROI, against microseconds for this.
+_OPPONENT = np.array(
+    [[0.299, 0.587, 0.114, 0.0], [0.5, -0.5, 0.0, 128.0], [0.25, 0.25, -0.5, 128.0]], np.float32
+)
+
+
+def opponent_channels(roi_rgb: np.ndarray) -> np.ndarray:
+    """``[h, w, 3]`` uint8: grey, ``128 + (R - G) / 2`` and ``128 + ((R + G) / 2 - B) / 2``."""
+    return cv2.transform(np.ascontiguousarray(roi_rgb), _OPPONENT)
+
+
 def roi_channel(roi_rgb: np.ndarray, channel: str = "auto") -> tuple[np.ndarray, str]:
     """One uint8 channel of an RGB ROI; ``"auto"`` maximises centre-vs-border contrast."""
     if channel not in (*_CHANNELS, "auto"):
@@ -113,7 +134,7 @@ def extract_edges(roi_rgb: np.ndarray, params: EdgeParams | None = None) -> Edge
     """Edge points of an RGB ROI (``[h, w, 3]`` uint8)."""
     p = params or EdgeParams()
     if p.channel == "multi" and roi_rgb.ndim == 3:
-        lab = cv2.cvtColor(roi_rgb, cv2.COLOR_RGB2LAB)
+        lab = opponent_channels(roi_rgb)
         parts = [_channel_edges(np.ascontiguousarray(lab[..., i]), p) for i in range(3)]
         pts = np.concatenate([q for q, _ in parts])
         normals = np.concatenate([n for _, n in parts])
