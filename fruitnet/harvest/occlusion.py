@@ -146,8 +146,8 @@ def occlusion_rate(
     image: np.ndarray,
     box: np.ndarray,
     mask: np.ndarray | None = None,
-    circle: tuple[float, float, float] | None = None,
     params: OcclusionParams | None = None,
+    circle: tuple[float, float, float] | None = None,
 ) -> OcclusionResult:
     """Colour, mask and fused occlusion rates of the fruit in ``box``.
 
@@ -155,8 +155,8 @@ def occlusion_rate(
         image: ``[H, W, 3]`` uint8 RGB frame.
         box: ``x1, y1, x2, y2`` in image pixels.
         mask: Optional ``[H, W]`` bool visible-instance mask of this fruit.
-        circle: Optional reference disc ``(cx, cy, r)`` (e.g. from a diameter result).
         params: Method parameters.
+        circle: Optional reference disc ``(cx, cy, r)`` (e.g. from a diameter result).
 
     Returns:
         An :class:`OcclusionResult` (invalid with a reason on bad input).

@@ -146,8 +146,8 @@ class HarvestPipeline:
         self,
         detector,
         camera: Intrinsics | str | Path | None = None,
-        *,
         steps: Iterable[str] | None = None,
+        *,
         hand_eye: HandEye | None = None,
         calyx: Callable[[str], bool] = _is_calyx,
         track: bool = False,
@@ -261,7 +261,7 @@ class HarvestPipeline:
         if "occlusion" in self.steps:
             # with a mask, occlusion fits its reference circle on the mask contour itself
             circle = (*dia.center_px, dia.radius_px) if valid and mask is None else None
-            occ = occlusion_rate(frame.image, box, mask, circle, self.occlusion_params)
+            occ = occlusion_rate(frame.image, box, mask, self.occlusion_params, circle)
             rec.occlusion, rec.occlusion_colour, rec.occlusion_mask = (
                 occ.fused,
                 occ.colour,
