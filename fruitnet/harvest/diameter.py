@@ -81,7 +81,7 @@ class DiameterParams:
     radius_range: tuple[float, float] = (0.2, 0.8)
     min_points: int = 12
     min_inlier_ratio: float = 0.25
-    max_score_points: int = 200
+    max_score_points: int = 128
     center_slack: float = 0.25
     seed: int = 0
     source: str = "edges"

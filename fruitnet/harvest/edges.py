@@ -50,6 +50,9 @@ class EdgeParams:
             gradient magnitude (the noise level of a mostly flat ROI).
         low_ratio: See ``canny_low``.
         subpixel: Refine edge positions along the gradient.
+        subpixel_max_size: ...but only in ROIs whose longer side is at most this many pixels:
+            beyond, Canny's half-pixel quantisation is well under 1 % of the diameter and
+            averages out over the many contour points, so the refinement is not worth its time.
     """
 
     channel: str = "multi"
@@ -64,6 +67,7 @@ class EdgeParams:
     noise_factor: float = 3.0
     low_ratio: float = 0.4
     subpixel: bool = True
+    subpixel_max_size: int = 80
 
 
 @dataclass
@@ -134,10 +138,7 @@ def extract_edges(roi_rgb: np.ndarray, params: EdgeParams | None = None) -> Edge
     """Edge points of an RGB ROI (``[h, w, 3]`` uint8)."""
     p = params or EdgeParams()
     if p.channel == "multi" and roi_rgb.ndim == 3:
-        lab = opponent_channels(roi_rgb)
-        parts = [_channel_edges(np.ascontiguousarray(lab[..., i]), p) for i in range(3)]
-        pts = np.concatenate([q for q, _ in parts])
-        normals = np.concatenate([n for _, n in parts])
+        pts, normals = _multi_edges(opponent_channels(roi_rgb), p)
         # a boundary seen in several channels keeps one point per channel: the repeats act as
         # votes for it in RANSAC (pooling unique pixels instead makes the fits worse)
         return EdgePoints(pts, normals, "multi")
@@ -156,6 +157,53 @@ def _high_threshold(magnitude: np.ndarray, p: EdgeParams) -> float:
     median = float(np.searchsorted(cdf, 0.5 * cdf[-1])) + 0.5  # bin centres
     pct = float(np.searchsorted(cdf, p.high_percentile / 100 * cdf[-1])) + 0.5
     return max(pct, p.noise_factor * median, p.min_high)
+
+
+def _multi_edges(chans: np.ndarray, p: EdgeParams) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`_channel_edges` of each channel of ``chans`` ``[h, w, 3]``, pooled.
+
+    Same result as three calls, with one OpenCV call per step where OpenCV takes three channels
+    (blur, Sobel) and one numpy pass over all the points (normals, sub-pixel shift).
+    """
+    h, w = chans.shape[:2]
+    tiles = max(1, min(p.clahe_tiles, h // 8, w // 8))
+    clahe = cv2.createCLAHE(clipLimit=p.clahe_clip, tileGridSize=(tiles, tiles))
+    k = p.blur_kernel | 1
+    eq = cv2.merge([clahe.apply(np.ascontiguousarray(chans[..., i])) for i in range(3)])
+    blur = cv2.GaussianBlur(eq, (k, k), p.blur_sigma)
+    dx = cv2.Sobel(blur, cv2.CV_16S, 1, 0, ksize=3)
+    dy = cv2.Sobel(blur, cv2.CV_16S, 0, 1, ksize=3)
+    gx, gy = dx.astype(np.float32), dy.astype(np.float32)
+    magnitude = np.sqrt(gx * gx + gy * gy)
+    found = []
+    for c in range(3):
+        high = _high_threshold(magnitude[..., c], p)
+        low = p.low_ratio * high if p.canny_low is None else p.canny_low
+        edges = cv2.Canny(
+            np.ascontiguousarray(dx[..., c]),
+            np.ascontiguousarray(dy[..., c]),
+            low,
+            high,
+            L2gradient=True,
+        )
+        nz = cv2.findNonZero(edges)
+        if nz is not None:
+            nz = nz.reshape(-1, 2)
+            found.append(np.column_stack([nz, np.full(len(nz), c)]))
+    if not found:
+        return np.zeros((0, 2)), np.zeros((0, 2))
+    xs, ys, cs = np.concatenate(found).T
+    ex, ey = gx[ys, xs, cs].astype(np.float64), gy[ys, xs, cs].astype(np.float64)
+    norm = np.maximum(np.hypot(ex, ey), 1e-9)
+    normals = np.stack([ex / norm, ey / norm], axis=1)
+    pts = np.stack([xs, ys], axis=1).astype(np.float64)
+    if p.subpixel and max(h, w) <= p.subpixel_max_size:
+        # sample each point's own channel: the three magnitude planes side by side, each padded
+        # by one replicated column (what BORDER_REPLICATE gives a single plane)
+        planes = [np.pad(magnitude[..., c], ((0, 0), (1, 1)), mode="edge") for c in range(3)]
+        offset = np.stack([cs * (w + 2) + 1, np.zeros_like(cs)], axis=1)
+        pts = _subpixel(pts + offset, normals, np.concatenate(planes, axis=1)) - offset
+    return pts, normals
 
 
 def _channel_edges(chan: np.ndarray, p: EdgeParams) -> tuple[np.ndarray, np.ndarray]:
@@ -180,7 +228,7 @@ def _channel_edges(chan: np.ndarray, p: EdgeParams) -> tuple[np.ndarray, np.ndar
     norm = np.maximum(np.hypot(ex, ey), 1e-9)
     normals = np.stack([ex / norm, ey / norm], axis=1)
     pts = np.stack([xs, ys], axis=1).astype(np.float64)
-    if p.subpixel:
+    if p.subpixel and max(h, w) <= p.subpixel_max_size:
         pts = _subpixel(pts, normals, magnitude)
     return pts, normals
 
