@@ -143,7 +143,7 @@ def extract_edges(roi_rgb: np.ndarray, params: EdgeParams | None = None) -> Edge
         # votes for it in RANSAC (pooling unique pixels instead makes the fits worse)
         return EdgePoints(pts, normals, "multi")
     chan, used = roi_channel(roi_rgb, "auto" if p.channel == "multi" else p.channel)
-    pts, normals = _channel_edges(chan, p)
+    pts, normals = _multi_edges(chan[..., None], p)
     return EdgePoints(pts, normals, used)
 
 
@@ -160,23 +160,26 @@ def _high_threshold(magnitude: np.ndarray, p: EdgeParams) -> float:
 
 
 def _multi_edges(chans: np.ndarray, p: EdgeParams) -> tuple[np.ndarray, np.ndarray]:
-    """:func:`_channel_edges` of each channel of ``chans`` ``[h, w, 3]``, pooled.
+    """CLAHE → blur → Canny on each channel of uint8 ``chans`` ``[h, w, n]``; points pooled.
 
-    Same result as three calls, with one OpenCV call per step where OpenCV takes three channels
-    (blur, Sobel) and one numpy pass over all the points (normals, sub-pixel shift).
+    Each channel gets its own CLAHE and Canny thresholds; blur and Sobel run once on all
+    channels, and one numpy pass handles every point (normals, sub-pixel shift).
+
+    Returns:
+        Points ``[N, 2]`` (``x, y``) and unit gradient normals ``[N, 2]``.
     """
-    h, w = chans.shape[:2]
+    h, w, n = chans.shape
     tiles = max(1, min(p.clahe_tiles, h // 8, w // 8))
     clahe = cv2.createCLAHE(clipLimit=p.clahe_clip, tileGridSize=(tiles, tiles))
     k = p.blur_kernel | 1
-    eq = cv2.merge([clahe.apply(np.ascontiguousarray(chans[..., i])) for i in range(3)])
+    eq = cv2.merge([clahe.apply(np.ascontiguousarray(chans[..., i])) for i in range(n)])
     blur = cv2.GaussianBlur(eq, (k, k), p.blur_sigma)
-    dx = cv2.Sobel(blur, cv2.CV_16S, 1, 0, ksize=3)
-    dy = cv2.Sobel(blur, cv2.CV_16S, 0, 1, ksize=3)
+    dx = cv2.Sobel(blur, cv2.CV_16S, 1, 0, ksize=3).reshape(h, w, n)
+    dy = cv2.Sobel(blur, cv2.CV_16S, 0, 1, ksize=3).reshape(h, w, n)
     gx, gy = dx.astype(np.float32), dy.astype(np.float32)
     magnitude = np.sqrt(gx * gx + gy * gy)
     found = []
-    for c in range(3):
+    for c in range(n):
         high = _high_threshold(magnitude[..., c], p)
         low = p.low_ratio * high if p.canny_low is None else p.canny_low
         edges = cv2.Canny(
@@ -200,36 +203,9 @@ def _multi_edges(chans: np.ndarray, p: EdgeParams) -> tuple[np.ndarray, np.ndarr
     if p.subpixel and max(h, w) <= p.subpixel_max_size:
         # sample each point's own channel: the three magnitude planes side by side, each padded
         # by one replicated column (what BORDER_REPLICATE gives a single plane)
-        planes = [np.pad(magnitude[..., c], ((0, 0), (1, 1)), mode="edge") for c in range(3)]
+        planes = [np.pad(magnitude[..., c], ((0, 0), (1, 1)), mode="edge") for c in range(n)]
         offset = np.stack([cs * (w + 2) + 1, np.zeros_like(cs)], axis=1)
         pts = _subpixel(pts + offset, normals, np.concatenate(planes, axis=1)) - offset
-    return pts, normals
-
-
-def _channel_edges(chan: np.ndarray, p: EdgeParams) -> tuple[np.ndarray, np.ndarray]:
-    """CLAHE → blur → Canny on one uint8 channel; points ``[N, 2]`` and unit normals ``[N, 2]``."""
-    h, w = chan.shape
-    tiles = max(1, min(p.clahe_tiles, h // 8, w // 8))
-    clahe = cv2.createCLAHE(clipLimit=p.clahe_clip, tileGridSize=(tiles, tiles))
-    k = p.blur_kernel | 1
-    blur = cv2.GaussianBlur(clahe.apply(chan), (k, k), p.blur_sigma)
-    dx = cv2.Sobel(blur, cv2.CV_16S, 1, 0, ksize=3)
-    dy = cv2.Sobel(blur, cv2.CV_16S, 0, 1, ksize=3)
-    gx, gy = dx.astype(np.float32), dy.astype(np.float32)
-    magnitude = cv2.magnitude(gx, gy)
-    high = _high_threshold(magnitude, p)
-    low = p.low_ratio * high if p.canny_low is None else p.canny_low
-    nz = cv2.findNonZero(cv2.Canny(dx, dy, low, high, L2gradient=True))
-    if nz is None:
-        return np.zeros((0, 2)), np.zeros((0, 2))
-    nz = nz.reshape(-1, 2)  # (x, y) rows; OpenCV 4 adds a middle axis
-    xs, ys = nz[:, 0], nz[:, 1]
-    ex, ey = gx[ys, xs].astype(np.float64), gy[ys, xs].astype(np.float64)
-    norm = np.maximum(np.hypot(ex, ey), 1e-9)
-    normals = np.stack([ex / norm, ey / norm], axis=1)
-    pts = np.stack([xs, ys], axis=1).astype(np.float64)
-    if p.subpixel and max(h, w) <= p.subpixel_max_size:
-        pts = _subpixel(pts, normals, magnitude)
     return pts, normals
 
 
