@@ -1,0 +1,153 @@
+"""One ablation trial: train a variant with one seed, validate it, benchmark it, store the json.
+
+Runs in the ablation's process or in a worker process (``--jobs``); everything it needs is passed
+in, and its only output is ``trials/<variant>/seed<k>.json`` (``complexity.json`` without
+training), written atomically.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import time
+from pathlib import Path
+from typing import Any
+
+from fruitnet.engine.ablation import (
+    Variant,
+    class_names,
+    result_path,
+    trial_overrides,
+    variant_model_yaml,
+    write_trial_files,
+)
+
+BENCH_DEFAULTS = {"imgsz": 640, "runtime": "torch", "runs": 30, "warmup": 5}
+
+
+def bench_settings(spec: dict[str, Any]) -> dict[str, Any]:
+    out = {**BENCH_DEFAULTS, **(spec.get("benchmark") or {})}
+    runtime = out["runtime"]
+    out["runtimes"] = tuple(runtime.split(",")) if isinstance(runtime, str) else tuple(runtime)
+    return out
+
+
+def complexity(spec: dict[str, Any], variant: Variant) -> dict[str, Any]:
+    """Params, GFLOPs (at the benchmark size) and fp16 weight MB of the untrained variant."""
+    from fruitnet.builder import build_model
+    from fruitnet.engine.benchmark import weight_size_mb
+    from fruitnet.engine.complexity import FLOPS_CONVENTION, profile
+
+    names = class_names(spec)
+    model = build_model(variant_model_yaml(spec, variant), nc=len(names), names=names)
+    info = profile(model, bench_settings(spec)["imgsz"])
+    return {
+        "params": int(info["params"]),
+        "gflops": round(float(info["gflops"]), 3),
+        "gflops_imgsz": info["imgsz"],
+        "flops_convention": FLOPS_CONVENTION,
+        "weight_mb": round(weight_size_mb(model), 3),
+        "layers": [row[2] for row in variant_model_yaml(spec, variant)["backbone"]
+                   + variant_model_yaml(spec, variant)["head"]],
+    }  # fmt: skip
+
+
+def _f(value: Any) -> float | None:
+    return None if value is None else round(float(value), 5)
+
+
+def summarize_metrics(metrics: dict[str, Any]) -> dict[str, Any]:
+    """Overall and per-class P, R, mAP50, mAP50-95 (Ultralytics definitions) plus COCO mAP."""
+    overall = {
+        "P": _f(metrics.get("ul_precision")), "R": _f(metrics.get("ul_recall")),
+        "mAP50": _f(metrics.get("ul_map50")), "mAP50-95": _f(metrics.get("ul_map50_95")),
+        "coco_mAP50": _f(metrics.get("map50")), "coco_mAP50-95": _f(metrics.get("map50_95")),
+    }  # fmt: skip
+    per_class = {}
+    for pc in (metrics.get("per_class") or {}).values():
+        per_class[str(pc["name"])] = {
+            "P": _f(pc.get("ul_precision", 0.0)), "R": _f(pc.get("ul_recall", 0.0)),
+            "mAP50": _f(pc.get("ul_ap50", 0.0)), "mAP50-95": _f(pc.get("ul_ap50_95", 0.0)),
+            "n_gt": int(pc.get("n_gt", 0)),
+        }  # fmt: skip
+    return {"overall": overall, "per_class": per_class}
+
+
+def _trained(run_dir: Path, epochs: int) -> bool:
+    from fruitnet.engine.checkpoint import CheckpointError, load_checkpoint
+
+    last, best = run_dir / "weights" / "last.pt", run_dir / "weights" / "best.pt"
+    if not (last.is_file() and best.is_file()):
+        return False
+    try:
+        return int(load_checkpoint(last).get("epoch", -1)) >= epochs - 1
+    except CheckpointError:
+        return False
+
+
+def _write_json(path: Path, data: dict[str, Any]) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_suffix(".json.tmp")
+    tmp.write_text(json.dumps(data, indent=1, ensure_ascii=False))
+    os.replace(tmp, path)
+
+
+def run_trial(
+    spec: dict[str, Any],
+    variant: Variant,
+    seed: int | None,
+    out: Path,
+    data: str | None,
+    threads: int | None = None,
+) -> dict[str, Any]:
+    """Train (unless already trained), validate and benchmark one variant; write its json.
+
+    With ``seed=None`` only the complexity columns are computed (``--no-train``).
+    """
+    result: dict[str, Any] = {
+        "variant": variant.name, "seed": seed, "levels": variant.levels,
+        "patches": variant.patches, **complexity(spec, variant),
+    }  # fmt: skip
+    if seed is None:
+        _write_json(result_path(out, variant, None), result)
+        return result
+    from fruitnet.engine.benchmark import benchmark_model
+    from fruitnet.engine.trainer import TrainingError, train
+    from fruitnet.engine.validator import validate
+
+    experiment = write_trial_files(spec, variant, out, data)
+    hyp = spec.get("train") or {}
+    run_dir = out / "runs" / f"{variant.slug}-s{seed}"
+    start = time.time()
+    if not _trained(run_dir, int(hyp.get("epochs", 30))):
+        try:
+            trained = train(str(experiment), trial_overrides(variant, seed, threads))
+        except TrainingError as err:
+            result.update(status="failed", error=str(err))
+            return result  # not written: a re-run tries again
+        run_dir = trained.run_dir
+    best = run_dir / "weights" / "best.pt"
+    metrics = validate(best, data=data, imgsz=int(hyp.get("imgsz", 320)), batch=16)
+    bench = bench_settings(spec)
+    rows = benchmark_model(
+        best, imgsz=bench["imgsz"], runtimes=bench["runtimes"], runs=bench["runs"],
+        warmup=bench["warmup"], threads=threads, name=variant.name,
+    )  # fmt: skip
+    result.update(
+        status="done",
+        run_dir=str(run_dir),
+        weights=str(best),
+        seconds=round(time.time() - start, 1),
+        **summarize_metrics(metrics),
+        speed={
+            r.runtime: {
+                "fps": r.fps,
+                "infer_ms": r.infer_ms,
+                "threads": r.threads,
+                "imgsz": r.imgsz,
+            }
+            for r in rows
+        },  # fmt: skip
+    )
+    _write_json(result_path(out, variant, seed), result)
+    return result

@@ -1,0 +1,232 @@
+"""Speed and size benchmark of detectors, side by side: torch eager and ONNX Runtime.
+
+For each model (a config → random init, or a fruitnet checkpoint) and runtime the benchmark
+reports parameters, GFLOPs (:data:`fruitnet.engine.complexity.FLOPS_CONVENTION`, unfused, at
+``imgsz``), the size of the fp16 state dict as ``torch.save`` writes it (MB = 10^6 bytes), and per
+image: pre-process (the predictor's letterbox + normalise of a real-size ``source_hw`` image,
+default 1280×720), inference (median and p90 over ``runs`` timed runs after ``warmup``), post
+(NMS at ``conf``/``iou`` + ``scale_boxes``) and the resulting FPS. Torch runs the fused model in
+eval mode under ``no_grad``; ONNX Runtime a static-shape export with full graph optimisation; both
+with the same ``threads``.
+"""
+
+from __future__ import annotations
+
+import copy
+import csv
+import os
+import tempfile
+import time
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+from fruitnet.engine.complexity import FLOPS_CONVENTION, profile
+from fruitnet.engine.postprocess import non_max_suppression, scale_boxes
+
+RUNTIMES = ("torch", "onnx")
+
+
+@dataclass
+class BenchResult:
+    """One (model, runtime) row. Times are milliseconds per image."""
+
+    model: str
+    runtime: str
+    imgsz: int
+    batch: int
+    threads: int
+    params: int
+    gflops: float
+    weight_mb: float
+    pre_ms: float
+    infer_ms: float
+    infer_p90_ms: float
+    post_ms: float
+    total_ms: float
+    fps: float
+    fps_infer: float
+    runs: int
+
+
+def weight_size_mb(model: torch.nn.Module) -> float:
+    """Size in MB (10^6 bytes) of the model's fp16 state dict saved with ``torch.save``."""
+    state = {k: v.half() if v.is_floating_point() else v for k, v in model.state_dict().items()}
+    with tempfile.TemporaryDirectory() as tmp:
+        path = Path(tmp) / "weights.pt"
+        torch.save(state, path)
+        return path.stat().st_size / 1e6
+
+
+def sample_frame(source_hw: tuple[int, int] = (720, 1280), seed: int = 0) -> np.ndarray:
+    """A real-size BGR frame (a synthetic orchard scene stretched to ``source_hw``)."""
+    import cv2
+
+    from fruitnet.data.synthetic import render_scene
+
+    rgb, _, _ = render_scene(seed, imgsz=max(source_hw) // 2)
+    return cv2.resize(rgb[..., ::-1], (source_hw[1], source_hw[0]), interpolation=cv2.INTER_LINEAR)
+
+
+def _timed(fn, runs: int, warmup: int) -> np.ndarray:
+    for _ in range(warmup):
+        fn()
+    out = np.empty(runs)
+    for i in range(runs):
+        t = time.perf_counter()
+        fn()
+        out[i] = (time.perf_counter() - t) * 1000
+    return out
+
+
+def _split_timings(predictor, model_fn, image: np.ndarray, batch: int, runs: int, warmup: int):
+    """(pre, inference samples, post) in ms per image for one predictor-like object."""
+    rgb = predictor._to_rgb(image, True)  # BGR → RGB, as predict() does
+    pre = _timed(
+        lambda: predictor.preprocess([predictor._to_rgb(image, True)]), max(runs // 2, 5), 2
+    )
+    x, ratio_pads = predictor.preprocess([rgb] * batch)
+    infer = _timed(lambda: model_fn(x), runs, warmup) / batch
+    pred = model_fn(x)
+
+    def post() -> None:
+        dets = non_max_suppression(
+            pred.float(), predictor.output_format, predictor.conf, predictor.iou, predictor.max_det
+        )
+        for det, rp in zip(dets, ratio_pads):
+            scale_boxes(det[:, :4], rgb.shape[:2], ratio_pad=rp)
+
+    post_ms = _timed(post, max(runs // 2, 5), 2) / batch
+    return float(np.median(pre)), infer, float(np.median(post_ms))
+
+
+def _row(name, runtime, imgsz, batch, threads, info, pre, infer, post, runs) -> BenchResult:
+    med = float(np.median(infer))
+    total = pre + med + post
+    return BenchResult(
+        name, runtime, imgsz, batch, threads, int(info["params"]), round(info["gflops"], 2),
+        round(info["weight_mb"], 2), round(pre, 2), round(med, 2),
+        round(float(np.percentile(infer, 90)), 2), round(post, 2), round(total, 2),
+        round(1000 / total, 1), round(1000 / med, 1), runs,
+    )  # fmt: skip
+
+
+def benchmark_model(
+    source: str | Path,
+    *,
+    imgsz: int = 640,
+    batch: int = 1,
+    runtimes: tuple[str, ...] = RUNTIMES,
+    runs: int = 50,
+    warmup: int = 10,
+    nc: int | None = None,
+    threads: int | None = None,
+    conf: float = 0.25,
+    iou: float = 0.7,
+    image: np.ndarray | None = None,
+    name: str | None = None,
+) -> list[BenchResult]:
+    """Benchmark one model in each of ``runtimes`` (see module docstring).
+
+    Args:
+        source: Model YAML (random init) or fruitnet checkpoint.
+        imgsz: Square network input.
+        batch: Images per inference call (times are reported per image).
+        runtimes: Any of ``"torch"``, ``"onnx"``.
+        runs: Timed inference runs.
+        warmup: Untimed runs first.
+        nc: Classes for a config.
+        threads: Compute threads for both runtimes (default: all cores).
+        conf: Score threshold of the post-process.
+        iou: NMS IoU threshold.
+        image: BGR test frame (default :func:`sample_frame`, 1280×720).
+        name: Row label (default: the source's file name).
+    """
+    from fruitnet.engine.export import export_onnx, load_model
+    from fruitnet.engine.predictor import Predictor
+
+    bad = [r for r in runtimes if r not in RUNTIMES]
+    if bad:
+        raise ValueError(f"unknown runtime {bad[0]!r}; choose from {', '.join(RUNTIMES)}")
+    threads = int(threads or os.cpu_count() or 1)
+    image = sample_frame() if image is None else image
+    loaded = load_model(source, nc=nc)
+    model = loaded.model.float().eval()
+    info = {**profile(model, imgsz), "weight_mb": weight_size_mb(model)}
+    label = name or Path(str(source)).name
+    rows = []
+    if "torch" in runtimes:
+        previous = torch.get_num_threads()
+        torch.set_num_threads(threads)
+        try:
+            predictor = Predictor(copy.deepcopy(model).fuse(), imgsz, "cpu", conf, iou)
+            with torch.no_grad():
+                pre, infer, post = _split_timings(
+                    predictor, predictor.model, image, batch, runs, warmup
+                )
+        finally:
+            torch.set_num_threads(previous)
+        rows.append(_row(label, "torch", imgsz, batch, threads, info, pre, infer, post, runs))
+    if "onnx" in runtimes:
+        from fruitnet.deploy.onnx_detector import OnnxDetector
+
+        with tempfile.TemporaryDirectory() as tmp:
+            path = export_onnx(copy.deepcopy(model), Path(tmp) / "m.onnx", imgsz=imgsz, batch=batch)
+            detector = OnnxDetector(path, conf=conf, iou=iou, threads=threads)
+            pre, infer, post = _split_timings(detector, detector.model, image, batch, runs, warmup)
+        rows.append(_row(label, "onnx", imgsz, batch, threads, info, pre, infer, post, runs))
+    return rows
+
+
+def benchmark_models(sources: list[str], **kwargs: Any) -> list[BenchResult]:
+    """:func:`benchmark_model` for each source, rows in order (same image and settings)."""
+    kwargs.setdefault("image", sample_frame())
+    return [row for source in sources for row in benchmark_model(source, **kwargs)]
+
+
+MD_COLUMNS = (
+    ("Model", "model"), ("Runtime", "runtime"), ("Params", "params"), ("GFLOPs", "gflops"),
+    ("Weights (MB)", "weight_mb"), ("Threads", "threads"), ("Pre (ms)", "pre_ms"),
+    ("Inference median (ms)", "infer_ms"), ("Inference p90 (ms)", "infer_p90_ms"),
+    ("NMS (ms)", "post_ms"), ("Total (ms)", "total_ms"), ("FPS", "fps"),
+    ("FPS (inference)", "fps_infer"),
+)  # fmt: skip
+
+
+def to_markdown(rows: list[BenchResult], source_hw: tuple[int, int] = (720, 1280)) -> str:
+    """A Markdown table plus the conventions it uses."""
+    lines = [
+        "| " + " | ".join(title for title, _ in MD_COLUMNS) + " |",
+        "|" + "---|" * len(MD_COLUMNS),
+    ]
+    for row in rows:
+        values = asdict(row)
+        cells = [
+            f"{values[key]:,}" if key == "params" else str(values[key]) for _, key in MD_COLUMNS
+        ]
+        lines.append("| " + " | ".join(cells) + " |")
+    if rows:
+        r = rows[0]
+        lines += [
+            "",
+            f"Input {r.imgsz}×{r.imgsz}, batch {r.batch}, times per image: pre-process = letterbox "
+            f"+ normalise of a {source_hw[1]}×{source_hw[0]} frame; inference median and p90 over "
+            f"{r.runs} runs after warm-up; NMS = non_max_suppression + scale_boxes. FPS = 1000 / "
+            f"total. GFLOPs: {FLOPS_CONVENTION}, unfused. Weights: fp16 state dict as saved "
+            "(MB = 10^6 bytes).",
+        ]
+    return "\n".join(lines) + "\n"
+
+
+def write_csv(rows: list[BenchResult], path: str | Path) -> Path:
+    """All fields of every row as CSV."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with path.open("w", newline="") as fh:
+        writer = csv.DictWriter(fh, fieldnames=list(BenchResult.__dataclass_fields__))
+        writer.writeheader()
+        writer.writerows(asdict(r) for r in rows)
+    return path

@@ -1,0 +1,196 @@
+"""Ablations: declarative patches, the shipped sweeps (no-train), tables, dry-run, re-run skips."""
+
+from __future__ import annotations
+
+import csv
+import importlib.util
+import json
+from pathlib import Path
+
+import pytest
+
+import fruitnet
+from fruitnet.builder import load_model_yaml
+from fruitnet.engine.ablation import (
+    AblationError,
+    Variant,
+    dry_run_commands,
+    expand,
+    load_ablation,
+    run_ablation,
+    variant_model_yaml,
+)
+from fruitnet.engine.ablation_patch import PatchError, apply_patches
+from fruitnet.engine.ablation_table import aggregate, to_markdown
+
+ROOT = Path(__file__).resolve().parents[2]
+ABLATIONS = ROOT / "configs" / "ablations"
+FAST = ["benchmark.imgsz=64"]  # complexity columns at a small size: params do not depend on it
+TINY = {
+    "nc": 1,
+    "backbone": [[-1, 1, "Conv", [16, 3, 2]], [-1, 1, "Conv", [32, 3, 2]],
+                 [-1, 1, "Conv", [32, 3, 2]], [-1, 1, "Conv", [32, 3, 2]]],
+    "head": [[-1, 1, "nn.Upsample", [None, 2, "nearest"]], [[-1, 2], 1, "Concat", [1]],
+             [-1, 1, "Conv", [32, 3, 1]], [[-2, 6], 1, "Concat", [1]],
+             [[5, 7, 3], 1, "Detect", ["nc"]]],
+}  # fmt: skip
+
+
+def test_insert_splices_the_module_into_the_layer_output():
+    out = apply_patches(TINY, [{"insert": {"after": 2, "row": [-1, 1, "SE", [4]]}}])
+    rows = out["backbone"] + out["head"]
+    assert [r[2] for r in rows] == ["Conv", "Conv", "Conv", "SE", "Conv", "nn.Upsample",
+                                    "Concat", "Conv", "Concat", "Detect"]  # fmt: skip
+    assert rows[3][0] == -1 and rows[4][0] == -1  # the old next row now reads SE
+    assert rows[6][0] == [-1, 3]  # absolute reference to layer 2 → the SE output
+    assert rows[8][0] == [-2, 7]  # relative -2 keeps its target (the Concat, shifted with it)
+    assert rows[9][0] == [6, 8, 4]  # Detect's list re-indexed
+    assert len(out["backbone"]) == 5 and TINY["head"][-1][0] == [5, 7, 3]  # input untouched
+
+
+def test_insert_after_several_layers_and_replace_and_set():
+    out = apply_patches(TINY, [
+        {"insert": {"after": {"module": "Conv", "section": "backbone"}, "row": [-1, 1, "ECA", []]}},
+        {"replace": {"layers": "every Concat", "module": "Concat"}},
+        {"set": {"layers": [6], "arg": 0, "value": 64}},
+        {"set": {"layers": 6, "arg": "repeats", "value": 2}},
+    ])  # fmt: skip
+    rows = out["backbone"] + out["head"]
+    assert [r[2] for r in rows[:8]] == ["Conv", "ECA"] * 4
+    assert rows[9][0] == [-1, 5]  # the Concat reads the ECA spliced after layer 2
+    assert rows[-1][0] == [9, 11, 7] and rows[10][3] == [64, 3, 1] and rows[10][1] == 2
+    model = fruitnet.build_model(out)  # the patched graph builds
+    assert model.stride.tolist() == [8.0, 8.0, 16.0]
+
+
+@pytest.mark.parametrize(
+    ("patch", "message"),
+    [
+        ({"insert": {"after": 40, "row": [-1, 1, "SE", []]}}, "out of range"),
+        ({"replace": {"layers": "every C2f", "module": "C2fFaster"}}, "no layer matches"),
+        ({"insert": {"after": 1, "row": [2, 1, "SE", []]}}, "row must be"),
+        ({"set": {"layers": 1, "arg": 7, "value": 1}}, "no argument"),
+        ({"delete": {"layers": 1}}, "unknown patch"),
+    ],
+)
+def test_bad_patches_are_refused_with_a_reason(patch, message):
+    with pytest.raises(PatchError, match=message):
+        apply_patches(TINY, [patch])
+
+
+def _modules(model) -> list[str]:
+    return [type(m).__name__ for m in model.model]
+
+
+@pytest.mark.parametrize("name", ["faster_se", "ecc"])
+def test_patched_variants_equal_the_shipped_model_configs(name):
+    spec = load_ablation(ABLATIONS / f"{name}.yaml")
+    variants = {v.name: v for v in expand(spec)}
+    assert len(variants) == {"faster_se": 4, "ecc": 8}[name]
+    for variant_name, config in spec["reference"].items():
+        patched = variant_model_yaml(spec, variants[variant_name])
+        shipped = load_model_yaml(config)[0]
+        assert patched["backbone"] + patched["head"] == shipped["backbone"] + shipped["head"]
+    # The full variant builds into the same modules and parameter count as the shipped config.
+    full = max(spec["reference"], key=lambda n: len(variants[n].patches))
+    a = fruitnet.build_model(variant_model_yaml(spec, variants[full]), nc=2)
+    b = fruitnet.build_model(spec["reference"][full], nc=2, scale=spec["model"]["scale"])
+    assert a.scale == b.scale == spec["model"]["scale"]
+    assert _modules(a) == _modules(b)
+    assert fruitnet.profile(a, 64)["params"] == fruitnet.profile(b, 64)["params"]
+
+
+def test_shipped_ablations_run_without_training(tmp_path):
+    logs: list[str] = []
+    fs = run_ablation(ABLATIONS / "faster_se.yaml", tmp_path / "fs", train=False, overrides=FAST,
+                      log=logs.append)  # fmt: skip
+    params = {r["variant"]: r["params"] for r in fs}
+    assert params == {
+        "baseline": 3_011_043,
+        "+SE": 3_019_507,
+        "+C2f-FasterBlock": 2_305_843,
+        "+C2f-FasterBlock+SE": 2_314_307,
+    }  # fmt: skip (nc=1, REFERENCE §1)
+    table = (tmp_path / "fs" / "results.md").read_text()
+    assert table.splitlines()[0].startswith("| Network | C2f-FasterBlock | SE | Weights (MB)")
+    assert "| +C2f-FasterBlock+SE | ✓ | ✓ |" in table and "2,314,307" in table
+    ecc = run_ablation(ABLATIONS / "ecc.yaml", tmp_path / "ecc", train=False, overrides=FAST)
+    assert [r["variant"] for r in ecc][0] == "baseline" and len(ecc) == 8
+    assert ecc[0]["params"] == 11_135_987 + 2 * 387  # yolov8s nc=3: 3 × (128 + 1) per class
+    with (tmp_path / "ecc" / "results.csv").open() as fh:
+        rows = list(csv.DictReader(fh))
+    assert [r["Group"] for r in rows][-1] == "+ECA+CA+CBAM" and rows[-1]["ECA"] == "✓"
+    # a re-run skips every finished trial
+    again = run_ablation(ABLATIONS / "faster_se.yaml", tmp_path / "fs", train=False,
+                         overrides=FAST, log=logs.append)  # fmt: skip
+    assert len(again) == 4 and sum(m.startswith("skip") for m in logs) == 4
+
+
+def test_table_reports_mean_and_std_over_seeds():
+    spec = {"name": "t", "model": {"cfg": "yolov8.yaml", "scale": "n"}, "factors": {"SE": {}}}
+    variants = [Variant("baseline", {"SE": "×"}), Variant("+SE", {"SE": "✓"})]
+
+    def result(variant, seed, map50, calyx_p):
+        overall = {"P": 0.5, "R": 0.4, "mAP50": map50, "mAP50-95": map50 / 2}
+        per_class = {"calyx": {"P": calyx_p, "R": 0.3, "mAP50": 0.2, "mAP50-95": 0.1}}
+        return {"variant": variant, "seed": seed, "status": "done", "params": 10, "gflops": 1.0,
+                "weight_mb": 2.0, "overall": overall, "per_class": per_class,
+                "speed": {"torch": {"fps": 50.0}}}  # fmt: skip
+
+    results = [result("baseline", 1, 0.80, 0.6), result("baseline", 2, 0.90, 0.7),
+               result("+SE", 1, 0.85, 0.5)]  # fmt: skip
+    rows = aggregate(variants, results)
+    table = to_markdown(spec, rows)
+    header = table.splitlines()[0]
+    assert header == (
+        "| Network | SE | P | R | mAP50 | mAP50-95 | calyx P | calyx R | calyx mAP50 "
+        "| Weights (MB) | GFLOPs | Parameters | FPS (torch) |"
+    )
+    assert (
+        "| baseline | × | 0.500 | 0.400 | 0.850 ± 0.071 | 0.425 ± 0.035 | 0.650 ± 0.071 |" in table
+    )
+    assert "| +SE | ✓ | 0.500 | 0.400 | 0.850 | 0.425 | 0.500 |" in table
+    assert "mean ± sample std over seeds" in table
+
+
+def test_dry_run_prints_one_self_contained_command_per_trial(tmp_path):
+    spec = load_ablation(ABLATIONS / "faster_se.yaml", ["data.synthetic.train=2",
+                         "data.synthetic.val=1", "data.synthetic.imgsz=64"])  # fmt: skip
+    lines = dry_run_commands(spec, tmp_path, seeds=[1, 2])
+    assert len(lines) == 8
+    assert all("tools/train.py" in line and "train.seed=" in line and "&&" in line
+               and "tools/ablate.py" in line for line in lines)  # fmt: skip
+    model_yaml = tmp_path / "trials" / "+C2f-FasterBlock+SE" / "model.yaml"
+    experiment = tmp_path / "trials" / "+C2f-FasterBlock+SE" / "experiment.yaml"
+    assert model_yaml.is_file() and str(model_yaml.resolve()) in experiment.read_text()
+    assert fruitnet.build_model(model_yaml, nc=1).model[10].type == "SE"
+
+
+def test_bad_ablation_files_are_refused(tmp_path):
+    bad = tmp_path / "bad.yaml"
+    bad.write_text("model: yolov8.yaml\nfactors: {SE: {on: [missing]}}\n")
+    with pytest.raises(AblationError, match="unknown patch 'missing'"):
+        load_ablation(bad)
+    bad.write_text("model: yolov8.yaml\nfactors: {}\ngroups: []\n")
+    with pytest.raises(AblationError, match="exactly one of"):
+        load_ablation(bad)
+    spec = importlib.util.spec_from_file_location("tool_ablate", ROOT / "tools" / "ablate.py")
+    tool = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(tool)
+    assert tool.main([str(bad), "--no-train"]) == 2
+    assert tool.main([str(ABLATIONS / "ecc.yaml"), "--seeds", "a,b"]) == 2
+
+
+@pytest.mark.slow
+def test_one_trial_end_to_end_with_a_tiny_schedule(tmp_path):
+    tiny = ["data.synthetic.train=16", "data.synthetic.val=8", "data.synthetic.imgsz=96",
+            "train.imgsz=96", "train.epochs=1", "train.batch=8", "benchmark.imgsz=96",
+            "benchmark.runs=2", "benchmark.warmup=1"]  # fmt: skip
+    (result,) = run_ablation(ABLATIONS / "faster_se.yaml", tmp_path, only="+SE", overrides=tiny)
+    assert result["status"] == "done" and result["params"] == 3_019_507
+    saved = json.loads((tmp_path / "trials" / "+SE" / "seed0.json").read_text())
+    assert (
+        set(saved["overall"]) >= {"P", "R", "mAP50", "mAP50-95"} and "apple" in saved["per_class"]
+    )
+    assert saved["speed"]["torch"]["fps"] > 0
+    assert "| +SE | × | ✓ |" in (tmp_path / "results.md").read_text()

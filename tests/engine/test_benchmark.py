@@ -1,0 +1,76 @@
+"""Benchmark: complexity columns, weight size, timing split, Markdown/CSV, CLI errors."""
+
+from __future__ import annotations
+
+import csv
+import importlib.util
+from pathlib import Path
+
+import pytest
+
+import fruitnet
+from fruitnet.engine.benchmark import benchmark_models, sample_frame, to_markdown, weight_size_mb
+
+ROOT = Path(__file__).resolve().parents[2]
+TINY = """nc: 1
+backbone:
+  - [-1, 1, Conv, [8, 3, 2]]
+  - [-1, 1, Conv, [16, 3, 2]]
+  - [-1, 1, Conv, [16, 3, 2]]
+  - [-1, 1, Conv, [32, 3, 2]]
+  - [-1, 1, Conv, [32, 3, 2]]
+head:
+  - [[2, 3, 4], 1, Detect, [nc]]
+"""
+
+
+def _load_tool(name: str):
+    spec = importlib.util.spec_from_file_location(f"tool_{name}", ROOT / "tools" / f"{name}.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def test_weight_size_is_the_fp16_state_dict():
+    model = fruitnet.build_model("yolov8n.yaml", nc=80)
+    size = weight_size_mb(model)
+    assert 2 * 3_157_200 / 1e6 < size < 2 * 3_157_200 / 1e6 + 0.2  # params + key/pickle overhead
+
+
+@pytest.mark.export
+def test_two_models_side_by_side_in_both_runtimes(tmp_path):
+    tiny = tmp_path / "tiny.yaml"
+    tiny.write_text(TINY)
+    rows = benchmark_models(
+        ["yolov8n.yaml", str(tiny)], imgsz=128, runs=3, warmup=1, nc=1, threads=1,
+        image=sample_frame((180, 320)),
+    )  # fmt: skip
+    assert [(r.model, r.runtime) for r in rows] == [
+        ("yolov8n.yaml", "torch"), ("yolov8n.yaml", "onnx"),
+        ("tiny.yaml", "torch"), ("tiny.yaml", "onnx"),
+    ]  # fmt: skip
+    assert rows[0].params == 3_011_043
+    assert rows[2].params == fruitnet.profile(fruitnet.build_model(tiny), 128)["params"]
+    for r in rows:
+        assert r.pre_ms > 0 and r.infer_ms > 0 and r.post_ms > 0 and r.threads >= 1
+        assert r.infer_p90_ms >= r.infer_ms and r.total_ms >= r.infer_ms and r.fps > 0
+    assert abs(rows[0].gflops - 8.19 / 25) < 0.02  # thop convention, (128 / 640)² of 8.19
+    table = to_markdown(rows)
+    assert table.startswith("| Model | Runtime | Params | GFLOPs | Weights (MB)")
+    assert "3,011,043" in table and "letterbox" in table and "thop" in table
+    tool = _load_tool("benchmark")
+    out_csv, out_md = tmp_path / "b.csv", tmp_path / "b.md"
+    args = [str(tiny), "--imgsz", "64", "--runs", "2", "--warmup", "0", "--threads", "1"]
+    assert tool.main([*args, "--runtime", "onnx", "--csv", str(out_csv), "--md", str(out_md)]) == 0
+    with out_csv.open() as fh:
+        (row,) = list(csv.DictReader(fh))
+    assert row["runtime"] == "onnx" and int(row["params"]) == rows[2].params
+    assert out_md.read_text().startswith("| Model |")
+
+
+def test_cli_rejects_bad_input(capsys):
+    tool = _load_tool("benchmark")
+    assert tool.main(["yolov8n.yaml", "--runtime", "tensorrt"]) == 2
+    assert tool.main(["missing.pt", "--runtime", "torch", "--runs", "1"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 2 and all(line.startswith("error:") for line in err)
