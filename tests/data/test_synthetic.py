@@ -193,3 +193,17 @@ def test_make_synthetic_cli(tmp_path: Path, capsys: pytest.CaptureFixture) -> No
     data = yaml.safe_load((tmp_path / "o" / "data.yaml").read_text())
     assert data["names"][2] == "calyx" and data["synthetic"]["seed"] == 1
     assert len(list((tmp_path / "o" / "gt" / "val").glob("*.json"))) == 1
+
+
+def test_calyx_ground_truth_agrees_in_2d_and_3d() -> None:
+    """The calyx's camera point projects onto its drawn pixel, and the pose vectors agree."""
+    _, _, gt = render_scene(3, 640, "tomato")
+    cam = gt["camera"]
+    fruits = [o for o in gt["objects"] if o["kind"] == "fruit" and o["calyx_px"]]
+    assert fruits
+    for o in fruits:
+        x, y, z = o["calyx_cam_mm"]
+        u, v = cam["fx"] * x / z + cam["cx"], cam["fy"] * y / z + cam["cy"]
+        assert np.hypot(u - o["calyx_px"][0], v - o["calyx_px"][1]) < 0.01
+        fx, fy, fz = o["center_cam_mm"]
+        assert np.allclose(o["pose_vector_cam_mm"], [fx - x, fy - y, fz - z], atol=1e-2)

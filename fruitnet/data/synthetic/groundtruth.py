@@ -109,7 +109,9 @@ def build_ground_truth(scene: Scene, frame: Frame) -> dict:
         calyx_obj = None
         if f.calyx_dir is not None:
             cu, cv_ = u + r * f.calyx_dir[0], v + r * f.calyx_dir[1]
-            c3 = calyx_point(f)
+            # The calyx's camera point is where the image and the depth map put it: the drawn
+            # pixel back-projected at the sphere-surface depth, so 2-D and 3-D GT agree.
+            c3 = cam.unproject([cu, cv_], [calyx_point(f)[2]])[0]
             dx, dy = u - cu, v - cv_
             clayer = frame.layers.get(2 * i + 1)
             if clayer is not None:

@@ -26,7 +26,7 @@ from fruitnet.data.synthetic.scene import CLASSES, sample_scene
 SPLIT_CODES = {"train": 0, "val": 1, "test": 2}
 #: Bumped whenever the rendered output changes; a cached default dataset of another revision
 #: is regenerated.
-GENERATOR_REVISION = 3
+GENERATOR_REVISION = 4
 
 
 def render_scene(
