@@ -29,21 +29,32 @@ __version__ = "0.1.0"
 _LAZY = {
     "load": ("fruitnet.engine.predictor", "load"),
     "evaluate_coco": ("fruitnet.engine.coco_eval", "evaluate_coco"),
+    "DetectionMetrics": ("fruitnet.engine.metrics", "DetectionMetrics"),
+    "HarvestPipeline": ("fruitnet.harvest", "HarvestPipeline"),
+    "OnnxDetector": ("fruitnet.deploy", "OnnxDetector"),
+    "data": ("fruitnet.data", None),
+    "deploy": ("fruitnet.deploy", None),
+    "engine": ("fruitnet.engine", None),
+    "harvest": ("fruitnet.harvest", None),
 }
 
 
 def __getattr__(name: str) -> Any:
     if name in _LAZY:
         module, attr = _LAZY[name]
-        return getattr(import_module(module), attr)
+        loaded = import_module(module)
+        return loaded if attr is None else getattr(loaded, attr)
     raise AttributeError(f"module 'fruitnet' has no attribute {name!r}")
 
 
 __all__ = [
     "ConfigError",
+    "DetectionMetrics",
     "DetectionModel",
     "Detections",
+    "HarvestPipeline",
     "ModelConfigError",
+    "OnnxDetector",
     "build_model",
     "evaluate_coco",
     "list_modules",
