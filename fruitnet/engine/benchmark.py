@@ -181,6 +181,39 @@ def benchmark_model(
     return rows
 
 
+def time_onnx_side_by_side(
+    paths: dict[str, Path], blob: np.ndarray, runs: int, warmup: int, threads: int
+) -> dict[str, np.ndarray]:
+    """Time ONNX models on the same input, alternating single runs (load drift hits all alike).
+
+    Every session gets the same options (:func:`fruitnet.deploy.onnx_detector.session_options`).
+
+    Returns:
+        Milliseconds per run, per model name.
+    """
+    import onnxruntime as ort
+
+    from fruitnet.deploy.onnx_detector import session_options
+
+    sessions = {
+        name: ort.InferenceSession(str(p), sess_options=session_options(threads),
+                                   providers=["CPUExecutionProvider"])
+        for name, p in paths.items()
+    }  # fmt: skip
+    feeds = {name: {s.get_inputs()[0].name: blob} for name, s in sessions.items()}
+    for name, s in sessions.items():
+        for _ in range(warmup):
+            s.run(None, feeds[name])
+    samples = {name: [] for name in sessions}
+    names = list(sessions)
+    for i in range(runs):
+        for name in names if i % 2 == 0 else names[::-1]:
+            t = time.perf_counter()
+            sessions[name].run(None, feeds[name])
+            samples[name].append((time.perf_counter() - t) * 1000)
+    return {name: np.array(v) for name, v in samples.items()}
+
+
 def benchmark_models(sources: list[str], **kwargs: Any) -> list[BenchResult]:
     """:func:`benchmark_model` for each source, rows in order (same image and settings)."""
     kwargs.setdefault("image", sample_frame())
