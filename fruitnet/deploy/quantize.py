@@ -1,4 +1,6 @@
-"""INT8 static quantisation of an exported detector (ONNX Runtime, QDQ format, per-channel).
+"""Reduced precision for an exported detector: INT8 static quantisation and FP16 conversion.
+
+INT8 uses ONNX Runtime's ``quantize_static`` (QDQ format, per-channel weights).
 
 Calibration images are letterboxed exactly as at inference (the predictor's letterbox) and fed to
 ``onnxruntime.quantization.quantize_static``. The head's decode (DFL softmax/projection, anchor
@@ -73,6 +75,42 @@ class _CalibrationReader:
 
     def rewind(self) -> None:
         self._iter = iter(self.images)
+
+
+def _toposort(graph: onnx.GraphProto) -> None:
+    """Reorder ``graph.node`` so that every input is produced before it is read (Kahn)."""
+    ready = {i.name for i in graph.input} | {t.name for t in graph.initializer} | {""}
+    pending, ordered = list(graph.node), []
+    while pending:
+        rest = []
+        for node in pending:
+            (ordered if all(i in ready for i in node.input) else rest).append(node)
+            if ordered and ordered[-1] is node:
+                ready.update(node.output)
+        if len(rest) == len(pending):
+            raise ExportError(f"graph has a cycle or a missing input near node {rest[0].name!r}")
+        pending = rest
+    del graph.node[:]
+    graph.node.extend(ordered)
+
+
+def convert_fp16(fp32: str | Path, out: str | Path) -> Path:
+    """Float16 weights and compute, float32 input/output; the head decode stays float32.
+
+    (ONNX Runtime's CPU provider runs few float16 kernels, so on CPU this is mostly a smaller
+    file; it is meant for GPU providers.)
+    """
+    from onnxruntime.transformers.float16 import convert_float_to_float16
+
+    proto = onnx.load(str(fp32))
+    half = convert_float_to_float16(proto, keep_io_types=True, node_block_list=decode_nodes(proto))
+    _toposort(half.graph)  # the converter appends its Cast nodes at the end
+    props = {p.key: p.value for p in proto.metadata_props}
+    onnx.save(half, str(out))
+    props.update(half="true")
+    write_metadata(out, props)
+    onnx.checker.check_model(str(out))
+    return Path(out)
 
 
 def quantize_int8(

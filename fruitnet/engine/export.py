@@ -3,7 +3,7 @@
 The exported graph is the fused (Conv+BN folded) model in eval mode, traced with the TorchScript
 exporter (``torch.onnx.export(..., dynamo=False)``):
 
-* input ``images`` ``[B, 3, H, W]``, float in ``[0, 1]`` (RGB, letterboxed), float16 with ``half``;
+* input ``images`` ``[B, 3, H, W]``, float32 in ``[0, 1]`` (RGB, letterboxed);
 * output ``output0``: the head's decoded predictions (``[B, 4 + nc, A]`` for anchor-free heads,
   ``[B, A, 5 + nc]`` for the YOLOv5 anchor head), or with ``nms=True`` the final detections
   ``[B, max_det, 6]`` = ``x1, y1, x2, y2, score, class`` (:mod:`fruitnet.engine.export_nms`);
@@ -12,8 +12,8 @@ exporter (``torch.onnx.export(..., dynamo=False)``):
   ``task``, ``output_format``, ``head_output_format``, ``nms`` (+ ``conf``, ``iou``, ``max_det``),
   ``dynamic``, ``batch``, ``half``, ``int8``, ``fruitnet_version``, ``source``.
 
-``onnx.checker`` validates every file written. INT8 static quantisation lives in
-:mod:`fruitnet.deploy.quantize`.
+``onnx.checker`` validates every file written. FP16 conversion and INT8 static quantisation of
+the exported float32 graph live in :mod:`fruitnet.deploy.quantize`.
 
 Example:
     >>> from fruitnet.engine.export import export
@@ -155,14 +155,14 @@ def parse_metadata(props: dict[str, str], where: str = "model") -> dict[str, Any
     return out
 
 
-def prepare_for_export(model: nn.Module, half: bool = False) -> nn.Module:
-    """Fused, eval, gradient-free copy-in-place of ``model`` (float16 when ``half``)."""
+def prepare_for_export(model: nn.Module) -> nn.Module:
+    """``model`` fused (in place), float32, eval mode, without gradients."""
     model = model.float().eval()
     if hasattr(model, "fuse"):
         model.fuse()
     for p in model.parameters():
         p.requires_grad_(False)
-    return model.half() if half else model
+    return model
 
 
 def export_onnx(
@@ -173,7 +173,6 @@ def export_onnx(
     batch: int = 1,
     dynamic: bool = False,
     nms: bool = False,
-    half: bool = False,
     opset: int = DEFAULT_OPSET,
     conf: float = 0.25,
     iou: float = 0.7,
@@ -189,7 +188,6 @@ def export_onnx(
         batch: Batch size traced (static unless ``dynamic``).
         dynamic: Dynamic batch/height/width axes.
         nms: Append in-graph NMS (output ``[B, max_det, 6]``).
-        half: Export in float16 (input ``images`` float16 too).
         opset: ONNX opset (17–18 recommended).
         conf: NMS score threshold (``nms`` only).
         iou: NMS IoU threshold (``nms`` only).
@@ -203,13 +201,12 @@ def export_onnx(
     h, w = _imgsz_pair(imgsz, stride)
     out = Path(out)
     out.parent.mkdir(parents=True, exist_ok=True)
-    model = prepare_for_export(model, half=half)
+    model = prepare_for_export(model)
     output_format = model.head.output_format
     graph: nn.Module = NMSWrapper(model, output_format, conf, iou, max_det) if nms else model
-    dtype = torch.float16 if half else torch.float32
     # A dynamic graph does not depend on the traced size: trace small (much faster on CPU).
     trace_hw = (2 * stride, 2 * stride) if dynamic else (h, w)
-    dummy = torch.zeros(batch, 3, *trace_hw, dtype=dtype)
+    dummy = torch.zeros(batch, 3, *trace_hw)
     dynamic_axes = None
     if dynamic:
         dynamic_axes = {INPUT_NAME: {0: "batch", 2: "height", 3: "width"}}
@@ -235,7 +232,7 @@ def export_onnx(
     extra: dict[str, Any] = {
         "batch": batch,
         "dynamic": dynamic,
-        "half": half,
+        "half": False,
         "int8": False,
         "nms": nms,
         "opset": opset,
@@ -278,9 +275,9 @@ def export(
 ) -> Path:
     """Export weights (or a model config, random init) to ONNX; see :func:`export_onnx`.
 
-    With ``int8`` the float32 graph is exported first (``<stem>.fp32.onnx`` beside the output)
-    and statically quantised from the images in ``calib``
-    (:func:`fruitnet.deploy.quantize.quantize_int8`).
+    With ``half`` or ``int8`` the float32 graph is exported first (``<stem>.fp32.onnx`` beside
+    the output) and converted (:func:`fruitnet.deploy.quantize.convert_fp16`) or statically
+    quantised from the images in ``calib`` (:func:`fruitnet.deploy.quantize.quantize_int8`).
 
     Args:
         source: Checkpoint path or model YAML.
@@ -289,7 +286,7 @@ def export(
         batch: Traced batch size.
         dynamic: Dynamic batch/height/width.
         nms: In-graph NMS.
-        half: Float16 export.
+        half: Float16 weights and compute (input/output stay float32; decode in float32).
         int8: INT8 static quantisation (needs ``calib``).
         calib: Folder of calibration images (searched recursively).
         calib_images: Number of calibration images used.
@@ -310,16 +307,15 @@ def export(
     size = imgsz or loaded.imgsz or 640
     suffix = "_int8" if int8 else ("_fp16" if half else "")
     out = Path(out) if out else default_output(source, suffix)
-    if not int8:
-        return export_onnx(
-            loaded.model, out, imgsz=size, batch=batch, dynamic=dynamic, nms=nms, half=half,
-            opset=opset, conf=conf, iou=iou, max_det=max_det, source=str(source),
-        )  # fmt: skip
-    from fruitnet.deploy.quantize import quantize_int8
-
-    fp32 = out.with_name(out.stem + ".fp32.onnx")
+    fp32 = out.with_name(out.stem + ".fp32.onnx") if (int8 or half) else out
     export_onnx(
         loaded.model, fp32, imgsz=size, batch=batch, dynamic=dynamic, nms=nms, opset=opset,
         conf=conf, iou=iou, max_det=max_det, source=str(source),
     )  # fmt: skip
+    if not (int8 or half):
+        return out
+    from fruitnet.deploy.quantize import convert_fp16, quantize_int8
+
+    if half:
+        return convert_fp16(fp32, out)
     return quantize_int8(fp32, out, calib, n_images=calib_images)

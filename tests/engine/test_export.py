@@ -231,6 +231,13 @@ def test_cli_writes_next_to_weights_and_rejects_bad_input(tmp_path, capsys):
     assert capsys.readouterr().out.strip() == str(tmp_path / "best.onnx")
     meta = read_metadata(tmp_path / "best.onnx")
     assert meta["imgsz"] == [160, 160] and meta["names"] == {0: "apple"}  # training size
+    assert tool.main(["--weights", str(weights), "--half"]) == 0
+    half = tmp_path / "best_fp16.onnx"
+    assert capsys.readouterr().out.strip() == str(half) and read_metadata(half)["half"] is True
+    x = np.random.default_rng(0).random((1, 3, 160, 160), dtype=np.float32)
+    a = _session(half).run(None, {"images": x})[0]
+    b = _session(tmp_path / "best.onnx").run(None, {"images": x})[0]
+    assert a.dtype == np.float32 and np.abs(a - b)[:, 4:].max() < 1e-2  # fp16 class scores
     assert tool.main(["--weights", str(tmp_path / "missing.pt")]) == 2
     assert tool.main(["--weights", "yolov8n.yaml", "--imgsz", "100"]) == 2
     assert tool.main(["--weights", "yolov8n.yaml", "--int8"]) == 2
