@@ -142,6 +142,8 @@ def check_image(path: str | Path) -> tuple[tuple[int, int] | None, str | None, s
             w, h = h, w
     except UnidentifiedImageError:
         return None, "image_unreadable", f"{path}: not an image file; image skipped"
+    except ImportError as err:  # a lazily registered PIL plugin (e.g. HEIF) is not installed
+        return None, "image_unreadable", f"{path}: not a readable image ({err}); image skipped"
     except OSError as err:
         kind = "image_truncated" if "truncated" in str(err) else "image_corrupt"
         return None, kind, f"{path}: corrupt image ({err}); image skipped"
