@@ -11,7 +11,7 @@ train:
   batch: 16
   imgsz: 320
   device: cpu
-  workers: 1
+  workers: auto
   optimizer: SGD
   lr0: 0.01
   lrf: 0.01

@@ -35,6 +35,19 @@ class ModelEMA:
         for p in self.ema.parameters():
             p.requires_grad_(False)
         self.decay, self.tau, self.updates = decay, tau, updates
+        self._pairs: tuple[list[torch.Tensor], list[torch.Tensor]] | None = None
+        self._source: int | None = None
+
+    def _tensors(self, model: nn.Module) -> tuple[list[torch.Tensor], list[torch.Tensor]]:
+        """Matching float tensors of the average and the model (cached: they are updated in
+        place by the optimizer, so the same storage serves every step)."""
+        if self._pairs is None or self._source != id(model):
+            current = model.state_dict()
+            keys = [k for k, v in self.ema.state_dict().items() if v.dtype.is_floating_point]
+            ema_state = self.ema.state_dict()
+            self._pairs = ([ema_state[k] for k in keys], [current[k].detach() for k in keys])
+            self._source = id(model)
+        return self._pairs
 
     def current_decay(self) -> float:
         """The decay the next update will use."""
@@ -45,10 +58,8 @@ class ModelEMA:
         """Blend the current weights (parameters and float buffers) into the average."""
         d = self.current_decay()
         self.updates += 1
-        current = unwrap(model).state_dict()
-        for name, value in self.ema.state_dict().items():
-            if value.dtype.is_floating_point:
-                value.mul_(d).add_(current[name].detach(), alpha=1 - d)
+        ema_tensors, model_tensors = self._tensors(unwrap(model))
+        torch._foreach_lerp_(ema_tensors, model_tensors, 1.0 - d)  # d·ema + (1 − d)·model
 
     def state_dict(self) -> dict[str, torch.Tensor]:
         """The averaged weights."""
@@ -58,3 +69,4 @@ class ModelEMA:
         """Restore averaged weights and the update counter (resume)."""
         self.ema.load_state_dict(state)
         self.updates = int(updates)
+        self._pairs = None

@@ -33,7 +33,7 @@ DEFAULT_TRAIN: dict[str, Any] = {
     "batch": 16,
     "imgsz": 320,
     "device": "cpu",
-    "workers": 1,
+    "workers": "auto",  # loader processes; auto = 0 on <= 2 cores (they would steal compute)
     "threads": 0,  # torch compute threads; 0 = all cores minus loader workers (at least 1)
     "seed": 0,
     "optimizer": "SGD",  # SGD (nesterov) | AdamW | Adam
@@ -54,6 +54,7 @@ DEFAULT_TRAIN: dict[str, Any] = {
     "clip_grad": 10.0,
     "amp": True,  # used only on CUDA
     "channels_last": True,
+    "bn_momentum": None,  # BatchNorm momentum while training; None keeps the model's (0.03)
     "patience": 50,
     "val_conf": 0.001,
     "val_iou": 0.7,
@@ -133,6 +134,9 @@ def _check(cfg: dict[str, Any], source: str) -> None:
         raise ConfigError(f"{source}: train.optimizer must be SGD, AdamW or Adam")
     if cfg["train"]["schedule"] not in ("linear", "cosine"):
         raise ConfigError(f"{source}: train.schedule must be linear or cosine")
+    workers = cfg["train"]["workers"]
+    if workers != "auto" and not (isinstance(workers, int) and workers >= 0):
+        raise ConfigError(f"{source}: train.workers must be 'auto' or an integer >= 0")
 
 
 def default_experiment() -> dict[str, Any]:

@@ -109,8 +109,7 @@ def final_plots(trainer: Trainer, result: TrainResult) -> list[Path]:
         return out
     model = model_from_checkpoint(weights).to(trainer.device)
     validator = trainer.validator
-    validator.run(model, keep_plot_batch=True)
-    out += save_metric_plots(validator.metrics, run_dir)
+    out += save_metric_plots(validator.run(model, keep_plot_batch=True), run_dir)
     pb: dict[str, Any] | None = validator.plot_batch
     if pb is not None:
         grid = prediction_grid(pb["img"], pb["pred"], pb["targets"], dict(model.names))

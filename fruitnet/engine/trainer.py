@@ -34,6 +34,7 @@ from fruitnet.engine.experiment import load_experiment
 from fruitnet.engine.logger import ResultsCSV, describe, metrics_line, progress
 from fruitnet.engine.optim import Schedule, accumulation, build_optimizer
 from fruitnet.engine.trainer_state import (
+    auto_workers,
     cpu_threads,
     increment_run_dir,
     init_seeds,
@@ -92,7 +93,7 @@ class Trainer:
         if self.dist.enabled and self.device.type == "cuda":
             self.device = torch.device("cuda", self.dist.local_rank)
         self.main = self.dist.is_main
-        workers = int(self.hyp["workers"])
+        workers = auto_workers(self.hyp["workers"], self.dist.world_size)
         if self.device.type == "cpu":
             torch.set_num_threads(cpu_threads(workers, self.hyp["threads"], self.dist.world_size))
         init_seeds(int(self.hyp["seed"]))
@@ -102,6 +103,10 @@ class Trainer:
         model = build_model(
             model_cfg["cfg"], nc=data.nc, scale=model_cfg.get("scale"), names=data.names
         )
+        if self.hyp["bn_momentum"] is not None:
+            for m in model.modules():
+                if isinstance(m, nn.modules.batchnorm._BatchNorm):
+                    m.momentum = float(self.hyp["bn_momentum"])
         self.channels_last = bool(self.hyp["channels_last"])
         fmt = torch.channels_last if self.channels_last else torch.contiguous_format
         model = model.to(self.device, memory_format=fmt)
@@ -143,6 +148,19 @@ class Trainer:
         self.epoch, self.stop, self.best_metrics = 0, False, {}
         if resume is not None:
             self._restore(resume)
+        if self.main:
+            n_params = sum(p.numel() for p in model.parameters())
+            source = model_cfg["cfg"]
+            source = Path(source).name if isinstance(source, str) else "model mapping"
+            print(
+                f"train: {source} scale {model.scale} ({n_params:,} params)"
+                f", {len(self.train_set)} train / {len(self.validator.dataloader.dataset)} val "
+                f"images at {self.imgsz}, batch {batch}x{self.dist.world_size}, "
+                f"epochs {self.epochs}, {self.hyp['optimizer']} lr0 {self.hyp['lr0']}, "
+                f"device {self.device}, {torch.get_num_threads()} threads, {workers} workers "
+                f"-> {run_dir}",
+                flush=True,
+            )
         self.csv = (
             ResultsCSV(run_dir / "results.csv", self.loss_names, self.start_epoch)
             if self.main

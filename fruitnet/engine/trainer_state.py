@@ -86,6 +86,24 @@ def find_last_checkpoint(target: str | Path | None, project: str | Path = "runs/
     return found[-1]
 
 
+def available_cores() -> int:
+    """Cores this process may run on (container CPU limits respected)."""
+    try:
+        return len(os.sched_getaffinity(0))
+    except AttributeError:
+        return os.cpu_count() or 1
+
+
+def auto_workers(value: int | str, world_size: int = 1) -> int:
+    """Loader workers: an int as given; ``"auto"`` = 0 when each process has ≤ 2 cores (a worker
+    would take compute time; measured: workers 0 ≥ 1 ≥ 2 in images/s at 320² batch 16 on 2
+    cores), else ``min(8, cores per process − 2)``."""
+    if value != "auto":
+        return int(value)
+    per_process = available_cores() // max(world_size, 1)
+    return 0 if per_process <= 2 else min(8, per_process - 2)
+
+
 def cpu_threads(workers: int, requested: int = 0, world_size: int = 1) -> int:
     """Torch compute threads: ``requested``, else the cores this process may use (≥ 1).
 
@@ -99,10 +117,7 @@ def cpu_threads(workers: int, requested: int = 0, world_size: int = 1) -> int:
     """
     if requested > 0:
         return int(requested)
-    try:
-        cores = len(os.sched_getaffinity(0))
-    except AttributeError:
-        cores = os.cpu_count() or 1
+    cores = available_cores()
     per_process = max(cores // max(world_size, 1), 1)
     spare = per_process - workers if per_process > 2 else per_process
     passive = os.environ.get("OMP_WAIT_POLICY", "").upper() == "PASSIVE"

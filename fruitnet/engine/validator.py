@@ -210,7 +210,7 @@ def validate(
     validator = Validator(loader, names, dev, conf, iou, max_det)
     metrics = validator.run(model.to(dev))
     if plots_dir is not None:
-        save_metric_plots(validator.metrics, plots_dir)
+        save_metric_plots(metrics, plots_dir)
     return metrics
 
 
@@ -228,18 +228,13 @@ def resolve_device(device: str | int | torch.device | None) -> torch.device:
     return torch.device(text)
 
 
-def save_metric_plots(metrics, folder: str | Path) -> list[Path]:
-    """PR and F1 curves and the confusion matrix of a computed DetectionMetrics (if plottable)."""
-    try:
-        from fruitnet.engine import plots_metrics
-    except ImportError:
-        return []
+def save_metric_plots(results: dict[str, Any], folder: str | Path) -> list[Path]:
+    """PR / F1 / P / R curves and the confusion matrix of a :meth:`Validator.run` result."""
+    from fruitnet.engine.plots_metrics import plot_metrics
+
     folder = Path(folder)
     folder.mkdir(parents=True, exist_ok=True)
-    fn = getattr(plots_metrics, "plot_all", None)
-    if fn is None:
-        return []
-    return list(fn(metrics, folder) or [])
+    return list(plot_metrics(results, folder) or [])
 
 
 def format_metrics_table(metrics: dict[str, Any]) -> str:

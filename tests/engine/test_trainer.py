@@ -162,6 +162,23 @@ def test_experiment_base_overrides_and_model_yaml(tmp_path):
     assert cfg["model"]["cfg"].endswith("yolov8.yaml")
 
 
+def test_run_dirs_and_resume_lookup(tmp_path):
+    from fruitnet.engine.trainer_state import find_last_checkpoint, increment_run_dir
+
+    assert increment_run_dir(tmp_path, None) == tmp_path / "exp"
+    assert increment_run_dir(tmp_path, None) == tmp_path / "exp2"
+    assert increment_run_dir(tmp_path, "exp", exist_ok=True) == tmp_path / "exp"
+    with pytest.raises(FileNotFoundError, match="no run"):
+        find_last_checkpoint(None, tmp_path)
+    last = tmp_path / "exp2" / "weights" / "last.pt"
+    last.parent.mkdir(parents=True)
+    last.write_bytes(b"")
+    assert find_last_checkpoint(None, tmp_path) == last
+    assert find_last_checkpoint(tmp_path / "exp2") == last
+    with pytest.raises(ConfigError, match="workers"):
+        load_experiment(None, ["workers=-1"])
+
+
 DDP_WORKER = """
 import os, sys, torch
 from fruitnet.engine.experiment import load_experiment
