@@ -222,11 +222,13 @@ def prepare_data(spec: Mapping[str, Any], out: Path) -> str:
     if isinstance(data, Mapping) and "synthetic" in data:
         from fruitnet.data.synthetic import generate_dataset
 
-        s = {"kind": "apple", "train": 200, "val": 50, "imgsz": 320, "seed": 0, **data["synthetic"]}
+        # workers 1: in this process (a fork pool after torch's threads started can hang)
+        s = {"kind": "apple", "train": 200, "val": 50, "imgsz": 320, "seed": 0, "workers": 1,
+             **data["synthetic"]}  # fmt: skip
         folder = out / "data" / f"{s['kind']}-s{s['seed']}-{s['train']}x{s['val']}-{s['imgsz']}"
         if not (folder / "data.yaml").is_file():
             generate_dataset(folder, train=s["train"], val=s["val"], imgsz=s["imgsz"],
-                             seed=s["seed"], kind=s["kind"])  # fmt: skip
+                             seed=s["seed"], kind=s["kind"], workers=s["workers"])  # fmt: skip
         return str(folder / "data.yaml")
     return str(Path(str(data)).resolve())
 
