@@ -114,9 +114,12 @@ def test_shipped_ablations_run_without_training(tmp_path):
     table = (tmp_path / "fs" / "results.md").read_text()
     assert table.splitlines()[0].startswith("| Network | C2f-FasterBlock | SE | Weights (MB)")
     assert "| +C2f-FasterBlock+SE | ✓ | ✓ |" in table and "2,314,307" in table
-    ecc = run_ablation(ABLATIONS / "ecc.yaml", tmp_path / "ecc", train=False, overrides=FAST)
+    # ECC at scale n keeps this fast; its scale-s variants are checked against yolov8-ecc.yaml
+    # in test_patched_variants_equal_the_shipped_model_configs.
+    ecc = run_ablation(ABLATIONS / "ecc.yaml", tmp_path / "ecc", train=False,
+                       overrides=[*FAST, "model.scale=n"])  # fmt: skip
     assert [r["variant"] for r in ecc][0] == "baseline" and len(ecc) == 8
-    assert ecc[0]["params"] == 11_135_987 + 2 * 387  # yolov8s nc=3: 3 × (128 + 1) per class
+    assert ecc[0]["params"] == 3_011_043 + 2 * 195  # yolov8n nc=3: 3 levels × (64 + 1) per class
     with (tmp_path / "ecc" / "results.csv").open() as fh:
         rows = list(csv.DictReader(fh))
     assert [r["Group"] for r in rows][-1] == "+ECA+CA+CBAM" and rows[-1]["ECA"] == "✓"

@@ -75,13 +75,13 @@ def test_ultralytics_checkpoint_imports_with_same_outputs(ultralytics_checkpoint
     n = len(model.state_dict())
     assert len(report.matched) == n and not report.shape_mismatch and not report.unexpected
     assert report.summary().startswith(f"matched {n}/{n}")
-    x = torch.rand(2, 3, 256, 320, generator=torch.Generator().manual_seed(1))
+    x = torch.rand(2, 3, 160, 224, generator=torch.Generator().manual_seed(1))
     with torch.no_grad():
         want = reference(x)
         want = want[0] if isinstance(want, (list, tuple)) else want
         got = model(x)
         again = model_from_checkpoint(load_checkpoint(out))(x)  # the saved fruitnet checkpoint
-    assert got.shape == want.shape == (2, 84, 32 * 40 + 16 * 20 + 8 * 10)
+    assert got.shape == want.shape == (2, 84, 20 * 28 + 10 * 14 + 5 * 7)
     assert (got - want).abs().max().item() < 1e-4
     assert (again - want).abs().max().item() < 1e-4
     assert len(model.names) == 80
