@@ -7,7 +7,7 @@ model:
   scale: n
 data: null            # null = the embedded synthetic dataset (400 train / 100 val at 320²)
 train:
-  epochs: 30
+  epochs: 20
   batch: 16
   imgsz: 320
   device: cpu

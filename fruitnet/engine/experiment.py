@@ -29,11 +29,11 @@ from fruitnet.data.augment import DEFAULT_AUGMENT
 
 #: Training defaults (REFERENCE §5), tuned for the short CPU schedule of the default experiment.
 DEFAULT_TRAIN: dict[str, Any] = {
-    "epochs": 30,
+    "epochs": 20,
     "batch": 16,
     "imgsz": 320,
     "device": "cpu",
-    "workers": "auto",  # loader processes; auto = 0 on <= 2 cores (they would steal compute)
+    "workers": "auto",  # loader processes; auto = min(8, cores // 2): 1 on 2 cores
     "threads": 0,  # torch compute threads; 0 = all cores minus loader workers (at least 1)
     "seed": 0,
     "optimizer": "SGD",  # SGD (nesterov) | AdamW | Adam

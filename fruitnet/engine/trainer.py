@@ -125,7 +125,8 @@ class Trainer:
         self.validator = None
         if self.main:
             val_set = build_dataset(data, "val", self.imgsz, training=False, stride=stride)
-            loader = build_dataloader(val_set, batch * 2, workers, shuffle=False, seed=seed)
+            # Validation images only need a letterbox (~1 ms each): half the workers suffice.
+            loader = build_dataloader(val_set, batch * 2, workers // 2, shuffle=False, seed=seed)
             self.validator = Validator(
                 loader, data.names, self.device, self.hyp["val_conf"], self.hyp["val_iou"],
                 self.hyp["max_det"],

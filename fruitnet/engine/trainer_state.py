@@ -95,13 +95,18 @@ def available_cores() -> int:
 
 
 def auto_workers(value: int | str, world_size: int = 1) -> int:
-    """Loader workers: an int as given; ``"auto"`` = 0 when each process has ≤ 2 cores (a worker
-    would take compute time; measured: workers 0 ≥ 1 ≥ 2 in images/s at 320² batch 16 on 2
-    cores), else ``min(8, cores per process − 2)``."""
+    """Loader workers: an int as given; ``"auto"`` = ``min(8, cores per process // 2)``.
+
+    On 2 cores that is 1 worker beside 2 compute threads. Measured here (yolov8n, 320², batch
+    16, mosaic on, images/s of training): quiet machine, workers 1: 18.9 / 20.7, workers 0:
+    18.7 / 17.3; machine shared with other jobs (load ~4), workers 1: 12.7 / 11.5, workers 0:
+    14.7 / 12.0, workers 2: 8.4-9.7. Mosaic loading costs ~7 ms of CPU per image against
+    ~70 ms of compute, so overlapping it wins only while a core is free.
+    """
     if value != "auto":
         return int(value)
     per_process = available_cores() // max(world_size, 1)
-    return 0 if per_process <= 2 else min(8, per_process - 2)
+    return min(8, per_process // 2)
 
 
 def cpu_threads(workers: int, requested: int = 0, world_size: int = 1) -> int:
