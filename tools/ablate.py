@@ -9,6 +9,7 @@ Examples:
     python tools/ablate.py configs/ablations/faster_se.yaml --seeds 1,2,3
     python tools/ablate.py ecc.yaml --set train.epochs=3 --out runs/ablations/ecc-short
     python tools/ablate.py ecc.yaml --dry-run      # one shell line per trial, for a scheduler
+    python tools/ablate.py faster_se.yaml --rebench  # FPS of all finished trials, side by side
 """
 
 from __future__ import annotations
@@ -28,6 +29,10 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     p.add_argument("--no-train", action="store_true", help="complexity columns only")
     p.add_argument("--dry-run", action="store_true", help="print one command per trial")
     p.add_argument("--trial", help="run only this variant (name)")
+    p.add_argument(
+        "--rebench", action="store_true",
+        help="re-measure the FPS of all finished trials side by side in this run",
+    )  # fmt: skip
     p.add_argument(
         "--set", action="append", default=[], metavar="KEY=VALUE",
         help="override a YAML value, e.g. train.epochs=3 (repeatable)",
@@ -62,7 +67,7 @@ def main(argv: list[str] | None = None) -> int:
             return 0
         results = run_ablation(
             args.config, args.out, seeds=seeds, train=not args.no_train, jobs=args.jobs,
-            only=args.trial, overrides=args.set,
+            only=args.trial, overrides=args.set, rebench=args.rebench,
             log=lambda m: print(m, file=sys.stderr, flush=True),
         )  # fmt: skip
     except (ConfigError, PatchError, FileNotFoundError) as err:

@@ -290,6 +290,7 @@ def run_ablation(
     jobs: int = 1,
     only: str | None = None,
     overrides: Sequence[str] = (),
+    rebench: bool = False,
     log: Callable[[str], None] = print,
 ) -> list[dict[str, Any]]:
     """Run (or continue) an ablation; returns the finished trial results.
@@ -302,6 +303,8 @@ def run_ablation(
         jobs: Trials run in parallel (separate processes; threads split between them).
         only: Run just this variant (name or slug).
         overrides: ``dotted.key=value`` changes of the YAML (``train.epochs=3``).
+        rebench: Re-measure the speed of every finished trial now, one after another in this
+            run (FPS side by side under the same machine load), and update their json.
         log: Progress messages.
     """
     from fruitnet.engine.ablation_table import write_tables
@@ -335,6 +338,14 @@ def run_ablation(
         write_tables(spec, variants, results, out)
         done = result_path(out, _by_name(variants, result["variant"]), result["seed"])
         log(f"{result.get('status', 'done')} {result['variant']} seed {result['seed']}: {done}")
+    if rebench:
+        from fruitnet.engine.ablation_trial import rebenchmark
+
+        for result in results:
+            if result.get("status") == "done":
+                rebenchmark(spec, result, result_path(out, _by_name(variants, result["variant"]),
+                                                      result["seed"]))  # fmt: skip
+                log(f"re-benchmarked {result['variant']} seed {result['seed']}: {result['speed']}")
     write_tables(spec, variants, results, out)
     return results
 

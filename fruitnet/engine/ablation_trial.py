@@ -92,6 +92,28 @@ def _write_json(path: Path, data: dict[str, Any]) -> None:
     os.replace(tmp, path)
 
 
+def measure_speed(
+    spec: dict[str, Any], weights: str | Path, name: str, threads: int | None = None
+) -> dict[str, Any]:
+    """FPS and inference ms per benchmarked runtime (``benchmark`` section of the spec)."""
+    from fruitnet.engine.benchmark import benchmark_model
+
+    bench = bench_settings(spec)
+    rows = benchmark_model(
+        weights, imgsz=bench["imgsz"], runtimes=bench["runtimes"], runs=bench["runs"],
+        warmup=bench["warmup"], threads=threads, name=name,
+    )  # fmt: skip
+    keys = ("fps", "infer_ms", "threads", "imgsz")
+    return {r.runtime: {k: getattr(r, k) for k in keys} for r in rows}
+
+
+def rebenchmark(spec: dict[str, Any], result: dict[str, Any], path: Path) -> dict[str, Any]:
+    """Re-measure a finished trial's speed and rewrite its json (``--rebench``)."""
+    result["speed"] = measure_speed(spec, result["weights"], result["variant"])
+    _write_json(path, result)
+    return result
+
+
 def run_trial(
     spec: dict[str, Any],
     variant: Variant,
@@ -111,7 +133,6 @@ def run_trial(
     if seed is None:
         _write_json(result_path(out, variant, None), result)
         return result
-    from fruitnet.engine.benchmark import benchmark_model
     from fruitnet.engine.trainer import TrainingError, train
     from fruitnet.engine.validator import validate
 
@@ -128,26 +149,13 @@ def run_trial(
         run_dir = trained.run_dir
     best = run_dir / "weights" / "best.pt"
     metrics = validate(best, data=data, imgsz=int(hyp.get("imgsz", 320)), batch=16)
-    bench = bench_settings(spec)
-    rows = benchmark_model(
-        best, imgsz=bench["imgsz"], runtimes=bench["runtimes"], runs=bench["runs"],
-        warmup=bench["warmup"], threads=threads, name=variant.name,
-    )  # fmt: skip
     result.update(
         status="done",
         run_dir=str(run_dir),
         weights=str(best),
         seconds=round(time.time() - start, 1),
         **summarize_metrics(metrics),
-        speed={
-            r.runtime: {
-                "fps": r.fps,
-                "infer_ms": r.infer_ms,
-                "threads": r.threads,
-                "imgsz": r.imgsz,
-            }
-            for r in rows
-        },  # fmt: skip
+        speed=measure_speed(spec, best, variant.name, threads),
     )
     _write_json(result_path(out, variant, seed), result)
     return result
