@@ -31,6 +31,7 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     p.add_argument("--int8", action="store_true", help="INT8 static quantisation (QDQ)")
     p.add_argument("--calib", help="folder of calibration images for --int8")
     p.add_argument("--calib-images", type=int, default=64, help="calibration images used")
+    p.add_argument("--data", help="with --int8: data YAML whose val split gives the mAP change")
     p.add_argument("--opset", type=int, default=17)
     p.add_argument("--nc", type=int, help="classes when --weights is a model YAML")
     p.add_argument("--out", help="output .onnx (default: next to the weights, same stem)")
@@ -58,6 +59,19 @@ def main(argv: list[str] | None = None) -> int:
     except (ExportError, ModelConfigError, FileNotFoundError) as err:
         print(f"error: {err}", file=sys.stderr)
         return 2
+    if args.int8:
+        from fruitnet.deploy.quantize import int8_report
+
+        fp32 = path.with_name(path.stem + ".fp32.onnx")
+        r = int8_report(fp32, path, data=args.data)
+        line = (f"INT8 speed-up {r['speedup']:.2f}x ({r['fp32_ms']:.1f} -> {r['int8_ms']:.1f} ms "
+                f"median, {r['threads']} threads)")  # fmt: skip
+        if args.data:
+            line += (
+                f"; mAP50 {r['fp32_map50']:.4f} -> {r['int8_map50']:.4f} "
+                f"({r['map50_change_points']:+.2f} points) on the val split of {args.data}"
+            )
+        print(line, file=sys.stderr)
     print(path)
     return 0
 

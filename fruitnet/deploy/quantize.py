@@ -172,3 +172,46 @@ def quantize_int8(
     write_metadata(out, props)
     onnx.checker.check_model(str(out))
     return out
+
+
+def int8_report(
+    fp32: str | Path,
+    int8: str | Path,
+    data: str | Path | None = None,
+    runs: int = 30,
+    threads: int | None = None,
+) -> dict[str, float]:
+    """Speed-up of an INT8 model over its FP32 source, and its mAP change on ``data``'s val set.
+
+    Speed: median latency of alternating runs on a letterboxed 1280×720 frame
+    (:func:`fruitnet.engine.benchmark.time_onnx_side_by_side`). Accuracy (only with ``data``):
+    COCO-style mAP50 / mAP50-95 from the project's validator (conf 0.001, IoU 0.7).
+    """
+    import os
+
+    import onnxruntime as ort
+
+    from fruitnet.data.letterbox import letterbox
+    from fruitnet.deploy.onnx_detector import OrtModule, session_options
+    from fruitnet.engine.benchmark import sample_frame, time_onnx_side_by_side
+    from fruitnet.engine.validator import validate
+
+    meta = read_metadata(fp32)
+    h, w = int(meta["imgsz"][0]), int(meta["imgsz"][-1])
+    boxed = letterbox(np.ascontiguousarray(sample_frame()[..., ::-1]), (h, w))[0]
+    blob = np.ascontiguousarray(boxed.transpose(2, 0, 1)[None].astype(np.float32) / 255)
+    blob = np.repeat(blob, int(meta.get("batch", 1)), 0)
+    threads = threads or os.cpu_count() or 1
+    times = time_onnx_side_by_side({"fp32": Path(fp32), "int8": Path(int8)}, blob, runs, 5, threads)
+    out = {k + "_ms": float(np.median(v)) for k, v in times.items()}
+    out["speedup"] = out["fp32_ms"] / out["int8_ms"]
+    out["threads"] = threads
+    if data is not None:
+        for name, path in (("fp32", fp32), ("int8", int8)):
+            session = ort.InferenceSession(str(path), sess_options=session_options(threads),
+                                           providers=["CPUExecutionProvider"])  # fmt: skip
+            model = OrtModule(session, read_metadata(path))
+            m = validate(model, data=str(data), imgsz=max(h, w), batch=int(meta.get("batch", 1)))
+            out[f"{name}_map50"], out[f"{name}_map50_95"] = m["map50"], m["map50_95"]
+        out["map50_change_points"] = 100 * (out["int8_map50"] - out["fp32_map50"])
+    return out
