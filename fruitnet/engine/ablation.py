@@ -229,7 +229,7 @@ def prepare_data(spec: Mapping[str, Any], out: Path) -> str:
         if not (folder / "data.yaml").is_file():
             generate_dataset(folder, train=s["train"], val=s["val"], imgsz=s["imgsz"],
                              seed=s["seed"], kind=s["kind"], workers=s["workers"])  # fmt: skip
-        return str(folder / "data.yaml")
+        return str((folder / "data.yaml").resolve())
     return str(Path(str(data)).resolve())
 
 
