@@ -99,17 +99,23 @@ def _route_bare(text: str) -> str:
 
 
 def _resolve_path(value: Any, base_dir: Path, folder: str) -> Any:
-    """Make a relative path absolute: next to the config file, else in ``configs/<folder>``."""
+    """Make a relative path absolute.
+
+    A bare file name is looked up in ``configs/<folder>`` first (so an experiment named like its
+    model, ``yolov8-faster-se.yaml``, never resolves to itself), then next to the config file,
+    then in the working directory; a path with folders is tried in the opposite order.
+    """
     if not isinstance(value, str) or not value:
         return value
     path = Path(value).expanduser()
     if path.is_absolute():
         return str(path)
-    if (base_dir / path).exists():
-        return str((base_dir / path).resolve())
-    found = find_config(value, folder)
-    if found.is_file():
-        return str(found.resolve())
+    candidates = [base_dir / path, Path.cwd() / path, CONFIG_ROOT / folder / path.name]
+    if len(path.parts) == 1:
+        candidates.reverse()
+    for candidate in candidates:
+        if candidate.is_file():
+            return str(candidate.resolve())
     if folder == "models":
         return value  # a scale-in-name spelling such as yolov8n.yaml; the builder resolves it
     return str((base_dir / path).resolve())

@@ -153,6 +153,8 @@ def test_experiment_base_overrides_and_model_yaml(tmp_path):
     model = load_experiment(REPO / "configs/models/yolov8.yaml", ["scale=s", "scale=0.3"])
     assert model["model"]["scale"] == "s" and model["augment"]["scale"] == 0.3
     assert load_experiment("yolov8n.yaml")["model"]["cfg"] == "yolov8n.yaml"
+    same_name = load_experiment(REPO / "configs/experiments/yolov8-faster-se.yaml")
+    assert same_name["model"]["cfg"] == str(REPO / "configs/models/yolov8-faster-se.yaml")
     with pytest.raises(ConfigError, match="did you mean epochs"):
         load_experiment(None, ["epochz=3"])
     child = tmp_path / "child.yaml"
