@@ -8,6 +8,7 @@ import json
 from pathlib import Path
 
 import pytest
+import torch
 
 import fruitnet
 from fruitnet.builder import load_model_yaml
@@ -24,6 +25,17 @@ from fruitnet.engine.ablation_patch import PatchError, apply_patches
 from fruitnet.engine.ablation_table import aggregate, to_markdown
 
 ROOT = Path(__file__).resolve().parents[2]
+
+
+@pytest.fixture(autouse=True, scope="module")
+def _one_torch_thread():
+    """Small forwards: one thread is faster and immune to OpenMP spinning on a busy machine."""
+    previous = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(previous)
+
+
 ABLATIONS = ROOT / "configs" / "ablations"
 FAST = ["benchmark.imgsz=64"]  # complexity columns at a small size: params do not depend on it
 TINY = {
@@ -114,12 +126,9 @@ def test_shipped_ablations_run_without_training(tmp_path):
     table = (tmp_path / "fs" / "results.md").read_text()
     assert table.splitlines()[0].startswith("| Network | C2f-FasterBlock | SE | Weights (MB)")
     assert "| +C2f-FasterBlock+SE | ✓ | ✓ |" in table and "2,314,307" in table
-    # ECC at scale n keeps this fast; its scale-s variants are checked against yolov8-ecc.yaml
-    # in test_patched_variants_equal_the_shipped_model_configs.
-    ecc = run_ablation(ABLATIONS / "ecc.yaml", tmp_path / "ecc", train=False,
-                       overrides=[*FAST, "model.scale=n"])  # fmt: skip
+    ecc = run_ablation(ABLATIONS / "ecc.yaml", tmp_path / "ecc", train=False, overrides=FAST)
     assert [r["variant"] for r in ecc][0] == "baseline" and len(ecc) == 8
-    assert ecc[0]["params"] == 3_011_043 + 2 * 195  # yolov8n nc=3: 3 levels × (64 + 1) per class
+    assert ecc[0]["params"] == 11_135_987 + 2 * 387  # yolov8s nc=3: 3 levels × (128 + 1) per class
     with (tmp_path / "ecc" / "results.csv").open() as fh:
         rows = list(csv.DictReader(fh))
     assert [r["Group"] for r in rows][-1] == "+ECA+CA+CBAM" and rows[-1]["ECA"] == "✓"

@@ -7,11 +7,23 @@ import importlib.util
 from pathlib import Path
 
 import pytest
+import torch
 
 import fruitnet
 from fruitnet.engine.benchmark import benchmark_models, sample_frame, to_markdown, weight_size_mb
 
 ROOT = Path(__file__).resolve().parents[2]
+
+
+@pytest.fixture(autouse=True, scope="module")
+def _one_torch_thread():
+    """Small forwards: one thread is faster and immune to OpenMP spinning on a busy machine."""
+    previous = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(previous)
+
+
 TINY = """nc: 1
 backbone:
   - [-1, 1, Conv, [8, 3, 2]]

@@ -22,6 +22,17 @@ ort = pytest.importorskip("onnxruntime")
 pytestmark = pytest.mark.export
 
 ROOT = Path(__file__).resolve().parents[2]
+
+
+@pytest.fixture(autouse=True, scope="module")
+def _one_torch_thread():
+    """Small forwards: one thread is faster and immune to OpenMP spinning on a busy machine."""
+    previous = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(previous)
+
+
 CONFIGS = sorted(p.name for p in (ROOT / "configs" / "models").glob("*.yaml"))
 DEFAULT_CONFIGS = ("yolov8.yaml", "yolov5.yaml")  # one per head type; the rest are @slow
 TOL = 1e-4

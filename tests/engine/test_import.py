@@ -24,6 +24,15 @@ from fruitnet.engine.weights_import import (
 ROOT = Path(__file__).resolve().parents[2]
 
 
+@pytest.fixture(autouse=True, scope="module")
+def _one_torch_thread():
+    """Small forwards: one thread is faster and immune to OpenMP spinning on a busy machine."""
+    previous = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(previous)
+
+
 def _load_tool(name: str) -> types.ModuleType:
     """A ``tools/NAME.py`` script as a module (tools/ is not a package)."""
     spec = importlib.util.spec_from_file_location(f"tool_{name}", ROOT / "tools" / f"{name}.py")
