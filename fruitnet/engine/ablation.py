@@ -155,7 +155,9 @@ def expand(spec: Mapping[str, Any]) -> list[Variant]:
                 raise AblationError(
                     f"{spec['source']}: factor {factor!r} needs levels {{off: [], on: [...]}}"
                 )
-            grids.append([(factor, level, patches) for level, patches in levels.items()])
+            # YAML 1.1 reads unquoted on/off as booleans
+            grids.append([(factor, ("on" if level else "off") if isinstance(level, bool) else level,
+                           patches) for level, patches in levels.items()])  # fmt: skip
         variants = []
         for combo in itertools.product(*grids):
             name = _variant_name([(f, str(lv)) for f, lv, _ in combo])
