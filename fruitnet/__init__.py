@@ -12,7 +12,13 @@ Example:
 
 from __future__ import annotations
 
-from importlib import import_module
+import os
+
+# OpenMP's default spin-wait makes 2 compute threads collapse when other jobs share the cores
+# (measured: 1 img/s vs 6.8 img/s training yolov8n); must be set before torch loads.
+os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
+
+from importlib import import_module  # noqa: E402
 from typing import Any
 
 from fruitnet import attention, backbones, heads, necks, registry  # noqa: F401  (registration)
