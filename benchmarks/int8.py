@@ -3,8 +3,8 @@
 From a trained fruitnet checkpoint: the FP32 ONNX export and its INT8 (QDQ, per-channel,
 MinMax calibration on ``--calib-images`` training images; head decode kept in float), both
 validated with the project's validator on the data's val split (``OrtModule``; conf 0.001, IoU
-0.7) next to the torch checkpoint itself, then timed side by side (alternating runs, same session
-options) at the training size and at ``--speed-imgsz``.
+0.7) next to the torch checkpoint itself, then timed side by side (alternating blocks of runs,
+same session options) at the training size and at ``--speed-imgsz``.
 
 Usage:
     python benchmarks/int8.py --weights best.pt --data data.yaml [--calib-images 64] [--md F]
@@ -90,7 +90,8 @@ def main(argv: list[str] | None = None) -> int:
             p90 = {k: np.percentile(v, 90) for k, v in s.items()}
             lines.append(f"| 1×3×{size}×{size} | {f:.2f} | {p90['FP32']:.2f} | {q:.2f} | "
                          f"{p90['INT8']:.2f} | {f / q:.2f}× |")  # fmt: skip
-    lines.append(f"\n{args.threads} intra-op threads, {args.runs} alternating runs after warm-up.")
+    lines.append(f"\n{args.threads} intra-op threads, {args.runs} runs each in alternating blocks "
+                 "of 10 after warm-up.")  # fmt: skip
     text = "\n".join(lines) + "\n"
     print(text)
     if args.md:

@@ -6,8 +6,8 @@ onnxslim is not installed and would need the network), so that importing ultraly
 (which sets ``OMP_NUM_THREADS=1``) does not touch this process. fruitnet's yolov8n is exported
 with :func:`fruitnet.engine.export.export_onnx`. Both sessions use the same options
 (:func:`fruitnet.deploy.onnx_detector.session_options`: ORT_ENABLE_ALL, ``--threads`` intra-op
-threads) and the same letterboxed frame; runs alternate between the two models, so load drift
-hits both equally.
+threads) and the same letterboxed frame; the two models take turns in blocks of 10 runs
+(:func:`fruitnet.engine.benchmark.time_onnx_side_by_side`), so load drift hits both equally.
 
 Usage:
     python benchmarks/onnx_speed.py [--nc 1] [--imgsz 640] [--runs 200] [--threads 2]
@@ -101,7 +101,8 @@ def main(argv: list[str] | None = None) -> int:
     text = report(samples, (
         f"YOLOv8n nc={args.nc}, 1×3×{args.imgsz}×{args.imgsz} float32, onnxruntime "
         f"{ort.__version__} CPU, {args.threads} intra-op threads, ORT_ENABLE_ALL, {args.runs} "
-        f"alternating runs after {args.warmup} warm-up (Ultralytics model: {ul_params:,} params)"
+        f"runs each in alternating blocks of 10 after {args.warmup} warm-up (Ultralytics "
+        f"model: {ul_params:,} params)"
     )) + f"\nfruitnet / Ultralytics median latency: {ratio:.3f}\n"  # fmt: skip
     print(text)
     if args.md:

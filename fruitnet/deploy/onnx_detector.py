@@ -29,8 +29,13 @@ from fruitnet.engine.predictor import ImageInput, Predictor
 from fruitnet.engine.results import Detections
 
 
-def session_options(threads: int | None = None) -> Any:
-    """ORT session options: full graph optimisation, ``threads`` intra-op threads (None: ORT's)."""
+def session_options(threads: int | None = None, spinning: bool = True) -> Any:
+    """ORT session options: full graph optimisation, ``threads`` intra-op threads (None: ORT's).
+
+    ``spinning=False`` stops idle worker threads from busy-waiting after a run: needed when
+    several sessions alternate (a benchmark), or the previous session's spinning threads steal
+    the cores of the next.
+    """
     import onnxruntime as ort
 
     options = ort.SessionOptions()
@@ -38,6 +43,8 @@ def session_options(threads: int | None = None) -> Any:
     if threads:
         options.intra_op_num_threads = int(threads)
         options.inter_op_num_threads = 1
+    if not spinning:
+        options.add_session_config_entry("session.intra_op.allow_spinning", "0")
     return options
 
 

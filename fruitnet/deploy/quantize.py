@@ -183,7 +183,7 @@ def int8_report(
 ) -> dict[str, float]:
     """Speed-up of an INT8 model over its FP32 source, and its mAP change on ``data``'s val set.
 
-    Speed: median latency of alternating runs on a letterboxed 1280×720 frame
+    Speed: median latency of alternating blocks of runs on a letterboxed 1280×720 frame
     (:func:`fruitnet.engine.benchmark.time_onnx_side_by_side`). Accuracy (only with ``data``):
     COCO-style mAP50 / mAP50-95 from the project's validator (conf 0.001, IoU 0.7).
     """

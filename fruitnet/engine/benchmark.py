@@ -182,14 +182,21 @@ def benchmark_model(
 
 
 def time_onnx_side_by_side(
-    paths: dict[str, Path], blob: np.ndarray, runs: int, warmup: int, threads: int
+    paths: dict[str, Path],
+    blob: np.ndarray,
+    runs: int,
+    warmup: int,
+    threads: int,
+    block: int = 10,
 ) -> dict[str, np.ndarray]:
-    """Time ONNX models on the same input, alternating single runs (load drift hits all alike).
+    """Time ONNX models on the same input in alternating blocks (load drift hits all alike).
 
     Every session gets the same options (:func:`fruitnet.deploy.onnx_detector.session_options`).
+    Models take turns in blocks of ``block`` runs (the order reversed every round): single-run
+    alternation would let one session's still-spinning worker threads compete with the next.
 
     Returns:
-        Milliseconds per run, per model name.
+        Milliseconds per run, per model name (``runs`` samples each).
     """
     import onnxruntime as ort
 
@@ -201,16 +208,18 @@ def time_onnx_side_by_side(
         for name, p in paths.items()
     }  # fmt: skip
     feeds = {name: {s.get_inputs()[0].name: blob} for name, s in sessions.items()}
-    for name, s in sessions.items():
-        for _ in range(warmup):
-            s.run(None, feeds[name])
-    samples = {name: [] for name in sessions}
+    samples: dict[str, list[float]] = {name: [] for name in sessions}
     names = list(sessions)
-    for i in range(runs):
-        for name in names if i % 2 == 0 else names[::-1]:
-            t = time.perf_counter()
+    for name in names:
+        for _ in range(warmup):
             sessions[name].run(None, feeds[name])
-            samples[name].append((time.perf_counter() - t) * 1000)
+    for i in range(max(1, -(-runs // block))):
+        for name in names if i % 2 == 0 else names[::-1]:
+            sessions[name].run(None, feeds[name])  # first run after a switch: untimed
+            for _ in range(min(block, runs - len(samples[name]))):
+                t = time.perf_counter()
+                sessions[name].run(None, feeds[name])
+                samples[name].append((time.perf_counter() - t) * 1000)
     return {name: np.array(v) for name, v in samples.items()}
 
 

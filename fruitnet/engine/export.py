@@ -155,11 +155,36 @@ def parse_metadata(props: dict[str, str], where: str = "model") -> dict[str, Any
     return out
 
 
+class ExportDFL(nn.Module):
+    """:class:`~fruitnet.heads.dfl.DFL` with its softmax on the last axis (same result).
+
+    The training DFL takes the softmax over the bins on axis 1 of ``[B, bins, 4, A]``; ONNX
+    Runtime runs a softmax that is not on the last axis as transpose → softmax → transpose, about
+    15 % of a yolov8n inference on CPU. Here the bins are moved last once and the expectation is a
+    matmul with the same frozen bin values.
+    """
+
+    def __init__(self, dfl: nn.Module) -> None:
+        super().__init__()
+        self.reg_max = int(dfl.reg_max)
+        self.register_buffer("bins", dfl.conv.weight.detach().reshape(self.reg_max, 1).clone())
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        b, _, a = x.shape
+        probs = x.view(b, 4, self.reg_max, a).transpose(2, 3).softmax(3)  # [B, 4, A, bins]
+        return (probs @ self.bins).view(b, 4, a)
+
+
 def prepare_for_export(model: nn.Module) -> nn.Module:
-    """``model`` fused (in place), float32, eval mode, without gradients."""
+    """``model`` fused in place, float32, eval, no gradients; its DFL as :class:`ExportDFL`."""
+    from fruitnet.heads.dfl import DFL
+
     model = model.float().eval()
     if hasattr(model, "fuse"):
         model.fuse()
+    for module in model.modules():
+        if isinstance(getattr(module, "dfl", None), DFL):
+            module.dfl = ExportDFL(module.dfl)
     for p in model.parameters():
         p.requires_grad_(False)
     return model
