@@ -140,10 +140,9 @@ def check_image(path: str | Path) -> tuple[tuple[int, int] | None, str | None, s
             im.load()
         if rotated:  # OpenCV, which the loader uses, applies the EXIF rotation
             w, h = h, w
-    except UnidentifiedImageError:
+    except (UnidentifiedImageError, ImportError):  # ImportError: a lazily registered PIL
+        # plugin (e.g. HEIF, which some packages add) is missing, so no reader knows the file
         return None, "image_unreadable", f"{path}: not an image file; image skipped"
-    except ImportError as err:  # a lazily registered PIL plugin (e.g. HEIF) is not installed
-        return None, "image_unreadable", f"{path}: not a readable image ({err}); image skipped"
     except OSError as err:
         kind = "image_truncated" if "truncated" in str(err) else "image_corrupt"
         return None, kind, f"{path}: corrupt image ({err}); image skipped"
