@@ -6,9 +6,9 @@ Calibration images are letterboxed exactly as at inference (the predictor's lett
 ``onnxruntime.quantization.quantize_static``. The head's decode (DFL softmax/projection, anchor
 offsets, stride scaling, sigmoid, the final concat of pixel boxes with [0, 1] scores) and any
 in-graph NMS stay float: one int8 scale cannot hold 640-pixel boxes and 0.01 score steps in the
-same tensor, so quantising them costs most of the accuracy for little speed. Only the head's conv
+same tensor, so quantising them costs most of the accuracy for little speed. The head's conv
 branches (``cv2``/``cv3`` of Detect, ``m`` of the YOLOv5 head) and the layers before it are
-quantised.
+quantised, except the two stem convolutions (``FLOAT_LAYERS``).
 """
 
 from __future__ import annotations
@@ -25,6 +25,7 @@ from fruitnet.engine.export import ExportError, read_metadata, write_metadata
 
 IMAGE_SUFFIXES = (".jpg", ".jpeg", ".png", ".bmp", ".tif", ".tiff", ".webp")
 HEAD_BRANCHES = ("cv2.", "cv3.", "m.")
+FLOAT_LAYERS = (0, 1)  # the stem (see quantize_int8)
 _LAYER = re.compile(r"(?:^|/)model\.(\d+)/(.*)$")
 
 
@@ -39,10 +40,15 @@ def find_images(folder: str | Path, limit: int | None = None) -> list[Path]:
     return files[:limit] if limit else files
 
 
+def _layers(model: onnx.ModelProto) -> list[tuple[int, str] | None]:
+    """(layer index, rest of the name) of each node named ``…/model.<i>/…``, else None."""
+    return [(int(m.group(1)), m.group(2)) if (m := _LAYER.search(n.name)) else None
+            for n in model.graph.node]  # fmt: skip
+
+
 def decode_nodes(model: onnx.ModelProto) -> list[str]:
     """Names of the nodes after the head's conv branches (decode and NMS), kept in float."""
-    layers = [(int(m.group(1)), m.group(2)) if (m := _LAYER.search(n.name)) else None
-              for n in model.graph.node]  # fmt: skip
+    layers = _layers(model)
     head = max((x[0] for x in layers if x), default=-1)
     keep_float = []
     for node, layer in zip(model.graph.node, layers):
@@ -50,6 +56,12 @@ def decode_nodes(model: onnx.ModelProto) -> list[str]:
         if layer is None or (in_head and not layer[1].startswith(HEAD_BRANCHES)):
             keep_float.append(node.name)
     return keep_float
+
+
+def layer_nodes(model: onnx.ModelProto, indices: tuple[int, ...]) -> list[str]:
+    """Names of the nodes of the given model layers (``model.<i>``)."""
+    return [n.name for n, layer in zip(model.graph.node, _layers(model))
+            if layer is not None and layer[0] in indices]  # fmt: skip
 
 
 class _CalibrationReader:
@@ -120,6 +132,7 @@ def quantize_int8(
     n_images: int = 64,
     per_channel: bool = True,
     keep_decode_float: bool = True,
+    float_layers: tuple[int, ...] = FLOAT_LAYERS,
     method: str = "minmax",
 ) -> Path:
     """Quantise an exported float32 model to INT8 (QDQ) with calibration images.
@@ -131,6 +144,9 @@ def quantize_int8(
         n_images: Calibration images used (the first ``n_images``, sorted by path).
         per_channel: Per-output-channel weight scales.
         keep_decode_float: Leave the head's decode and NMS in float (module docstring).
+        float_layers: Model layers kept in float: by default the two stem convolutions, whose
+            full-resolution maps with 3–32 channels run slower in int8 than in float (and
+            quantising the raw image costs accuracy); every other layer is int8.
         method: Calibration: ``minmax``, ``entropy`` or ``percentile``.
 
     Returns:
@@ -155,7 +171,9 @@ def quantize_int8(
         quant_pre_process(str(fp32), str(prepared), skip_symbolic_shape=True)
         proto = onnx.load(str(prepared))
         input_name = proto.graph.input[0].name
-        exclude = decode_nodes(proto) if keep_decode_float else []
+        exclude = (decode_nodes(proto) if keep_decode_float else []) + layer_nodes(
+            proto, tuple(float_layers)
+        )
         quantize_static(
             str(prepared),
             str(out),

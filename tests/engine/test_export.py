@@ -278,6 +278,10 @@ def test_int8_quantisation_keeps_decode_in_float(tmp_path):
     fp32 = onnx.load(str(tmp_path / "q.fp32.onnx"))
     float_names = set(decode_nodes(fp32))
     assert any("dfl" in n for n in float_names) and any("Sigmoid" in n for n in float_names)
+    produced_by = {o: n.op_type for n in graph.node for o in n.output}
+    convs = {n.name: n for n in graph.node if n.op_type == "Conv"}
+    assert produced_by.get(convs["/model.0/conv/Conv"].input[1]) is None  # stem weights float
+    assert produced_by[convs["/model.2/cv1/conv/Conv"].input[1]] == "DequantizeLinear"
     x = (render_scene(9, imgsz=160)[0].transpose(2, 0, 1)[None] / 255).astype(np.float32)
     a = _session(path).run(None, {"images": x})[0]
     b = _session(tmp_path / "q.fp32.onnx").run(None, {"images": x})[0]
