@@ -96,6 +96,23 @@ def test_ultralytics_checkpoint_imports_with_same_outputs(ultralytics_checkpoint
     assert len(model.names) == 80
 
 
+@pytest.mark.parametrize("config", ["yolo11n.yaml", "yolo12n.yaml"])
+def test_ultralytics_yolo11_and_yolo12_import_with_same_outputs(config, tmp_path):
+    tasks = pytest.importorskip("ultralytics.nn.tasks")
+    torch.manual_seed(0)
+    reference = tasks.DetectionModel(config, nc=80, verbose=False)
+    _perturb_bn(reference)
+    src = tmp_path / "u.pt"
+    torch.save({"model": None, "ema": copy.deepcopy(reference).half()}, src)
+    model, report = import_weights(src, config)
+    assert len(report.matched) == len(model.state_dict()) and not report.unexpected
+    x = torch.rand(1, 3, 160, 224, generator=torch.Generator().manual_seed(2))
+    with torch.no_grad():
+        want = reference.half().float().eval()(x)
+        want = want[0] if isinstance(want, (list, tuple)) else want
+        assert (model(x) - want).abs().max().item() < 1e-4
+
+
 def test_ultralytics_import_with_new_class_count_keeps_class_convs_at_init(ultralytics_checkpoint):
     model, report = import_weights(ultralytics_checkpoint[0], "yolov8n.yaml", nc=2)
     assert model.nc == 2
