@@ -114,6 +114,14 @@ def _row(name, runtime, imgsz, batch, threads, info, pre, infer, post, runs) -> 
     )  # fmt: skip
 
 
+def _label(source: str | Path) -> str:
+    """``yolov8n.yaml``; ``runs/train/exp/weights/best.pt`` → ``exp/best.pt``."""
+    path = Path(str(source))
+    if path.parent.name == "weights" and path.parent.parent.name:
+        return f"{path.parent.parent.name}/{path.name}"
+    return path.name
+
+
 def benchmark_model(
     source: str | Path,
     *,
@@ -156,7 +164,7 @@ def benchmark_model(
     loaded = load_model(source, nc=nc)
     model = loaded.model.float().eval()
     info = {**profile(model, imgsz), "weight_mb": weight_size_mb(model)}
-    label = name or Path(str(source)).name
+    label = name or _label(source)
     rows = []
     if "torch" in runtimes:
         previous = torch.get_num_threads()
