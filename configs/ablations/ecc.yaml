@@ -11,7 +11,7 @@ data:
 train: {epochs: 5, imgsz: 320, batch: 16, warmup_epochs: 1.0, workers: 1, plots: false}
 augment: {mosaic: 1.0, close_mosaic: 2}
 seeds: [0]
-benchmark: {imgsz: 640, runtime: torch, runs: 20, warmup: 3}
+benchmark: {imgsz: 640, runtime: "torch,onnx", runs: 20, warmup: 3}
 per_class: true
 patches:
   ECA:  # after every down-sampling Conv of the backbone ("after each scale-changing layer")

@@ -10,7 +10,7 @@ data:
 train: {epochs: 5, imgsz: 320, batch: 16, warmup_epochs: 1.0, workers: 1, plots: false}
 augment: {mosaic: 1.0, close_mosaic: 2}
 seeds: [0]
-benchmark: {imgsz: 640, runtime: torch, runs: 30, warmup: 5}
+benchmark: {imgsz: 640, runtime: "torch,onnx", runs: 30, warmup: 5}
 patches:
   faster:  # every C2f (backbone and neck) -> C2f-Faster (FasterNet PConv blocks)
     - replace: {layers: every C2f, module: C2fFaster}
