@@ -8,7 +8,8 @@ name: ecc
 model: {cfg: yolov8.yaml, scale: s}
 data:
   synthetic: {kind: tomato, train: 400, val: 100, imgsz: 320, seed: 0}
-train: {epochs: 5, imgsz: 320, batch: 16, warmup_epochs: 1.0, workers: 1, plots: false}
+# 10 epochs: at 5 no group detects the ~10 px calyx yet (calyx mAP50 <= 0.006 in all 7 groups run).
+train: {epochs: 10, imgsz: 320, batch: 16, warmup_epochs: 1.0, workers: 1, plots: false}
 augment: {mosaic: 1.0, close_mosaic: 2}
 seeds: [0]
 benchmark: {imgsz: 640, runtime: "torch,onnx", runs: 20, warmup: 3}

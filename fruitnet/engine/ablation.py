@@ -20,7 +20,8 @@ variants, as a grid of ``factors`` or an explicit list of ``groups``::
 Every trial (variant × seed) writes ``trials/<variant>/model.yaml`` + ``experiment.yaml``, trains
 through :func:`fruitnet.engine.trainer.train`, is validated (overall and per class P, R, mAP50,
 mAP50-95, Ultralytics definitions) and benchmarked (params, GFLOPs, fp16 weight MB, FPS), and
-stores ``trials/<variant>/seed<k>.json``; finished trials are skipped on re-run. The table is
+stores ``trials/<variant>/seed<k>.json``; finished trials are skipped on re-run, unless the settings
+they depend on (model, data, train, augment, seed) changed, which is an error, not a silent reuse. The table is
 rewritten (``results.md``, ``results.csv``) as each trial finishes; the Markdown renderer is
 :mod:`fruitnet.engine.ablation_table`.
 """
@@ -310,7 +311,7 @@ def run_ablation(
         log: Progress messages.
     """
     from fruitnet.engine.ablation_table import write_tables
-    from fruitnet.engine.ablation_trial import run_trial
+    from fruitnet.engine.ablation_trial import check_settings, run_trial, trial_settings
 
     spec = load_ablation(path, overrides)
     out = Path(out or Path("runs") / "ablations" / spec["name"])
@@ -330,7 +331,10 @@ def run_ablation(
         for seed in seeds if train else [None]:
             done = result_path(out, variant, seed)
             if done.is_file():
-                results.append(json.loads(done.read_text()))
+                result = json.loads(done.read_text())
+                check_settings(result.get("settings"), trial_settings(spec, variant, seed), done,
+                               spec["source"])  # fmt: skip
+                results.append(result)
                 log(f"skip {variant.name} seed {seed}: {done} exists")
             else:
                 todo.append((variant, seed))

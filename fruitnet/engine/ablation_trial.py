@@ -7,6 +7,7 @@ training), written atomically.
 
 from __future__ import annotations
 
+import hashlib
 import json
 import os
 import time
@@ -14,6 +15,7 @@ from pathlib import Path
 from typing import Any
 
 from fruitnet.engine.ablation import (
+    AblationError,
     Variant,
     class_names,
     result_path,
@@ -50,6 +52,35 @@ def complexity(spec: dict[str, Any], variant: Variant) -> dict[str, Any]:
         "layers": [row[2] for row in variant_model_yaml(spec, variant)["backbone"]
                    + variant_model_yaml(spec, variant)["head"]],
     }  # fmt: skip
+
+
+def trial_settings(spec: dict[str, Any], variant: Variant, seed: int | None) -> dict[str, Any]:
+    """What a trial's numbers depend on; a stored trial is reused only if these are unchanged.
+
+    The model enters as a digest of the variant's layer YAML; the benchmark settings are left out
+    (speed is re-measured with ``--rebench``).
+    """
+    model = json.dumps(variant_model_yaml(spec, variant), sort_keys=True, default=str)
+    out: dict[str, Any] = {"model": hashlib.sha256(model.encode()).hexdigest()[:16],
+                           "classes": class_names(spec)}  # fmt: skip
+    if seed is None:
+        return {**out, "gflops_imgsz": bench_settings(spec)["imgsz"]}
+    return {**out, "data": spec.get("data"), "train": spec.get("train") or {},
+            "augment": spec.get("augment") or {}, "seed": seed}  # fmt: skip
+
+
+def check_settings(stored: dict[str, Any] | None, current: dict[str, Any], path: Path,
+                   source: Any) -> None:  # fmt: skip
+    """Raise if a finished trial at ``path`` was made with other settings than ``current``."""
+    current = json.loads(json.dumps(current))  # as it reads back from the stored json
+    if stored == current:
+        return
+    stored = stored or {}
+    keys = sorted(k for k in current.keys() | stored.keys() if stored.get(k) != current.get(k))
+    raise AblationError(
+        f"{path}: made with other settings than {source} gives now (differing: "
+        f"{', '.join(keys)}); use --out NEW_DIR, or delete {path.parent} to redo this trial"
+    )
 
 
 def _f(value: Any) -> float | None:
@@ -126,9 +157,10 @@ def run_trial(
 
     With ``seed=None`` only the complexity columns are computed (``--no-train``).
     """
+    settings = trial_settings(spec, variant, seed)
     result: dict[str, Any] = {
         "variant": variant.name, "seed": seed, "levels": variant.levels,
-        "patches": variant.patches, **complexity(spec, variant),
+        "patches": variant.patches, "settings": settings, **complexity(spec, variant),
     }  # fmt: skip
     if seed is None:
         _write_json(result_path(out, variant, None), result)
@@ -140,7 +172,12 @@ def run_trial(
     hyp = spec.get("train") or {}
     run_dir = out / "runs" / f"{variant.slug}-s{seed}"
     start = time.time()
-    if not _trained(run_dir, int(hyp.get("epochs", 30))):
+    stamp = result_path(out, variant, seed).with_suffix(".settings.json")
+    if _trained(run_dir, int(hyp.get("epochs", 30))):
+        check_settings(json.loads(stamp.read_text()) if stamp.is_file() else None, settings,
+                       run_dir, spec.get("source"))  # fmt: skip
+    else:
+        _write_json(stamp, settings)
         try:
             trained = train(str(experiment), trial_overrides(variant, seed, threads))
         except TrainingError as err:

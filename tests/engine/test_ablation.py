@@ -23,6 +23,7 @@ from fruitnet.engine.ablation import (
 )
 from fruitnet.engine.ablation_patch import PatchError, apply_patches
 from fruitnet.engine.ablation_table import aggregate, to_markdown
+from fruitnet.engine.ablation_trial import check_settings, trial_settings
 
 ROOT = Path(__file__).resolve().parents[2]
 
@@ -136,6 +137,28 @@ def test_shipped_ablations_run_without_training(tmp_path):
     again = run_ablation(ABLATIONS / "faster_se.yaml", tmp_path / "fs", train=False,
                          overrides=FAST, log=logs.append)  # fmt: skip
     assert len(again) == 4 and sum(m.startswith("skip") for m in logs) == 4
+    # ... but a finished trial made with other settings is an error, never a silent reuse
+    with pytest.raises(AblationError, match=r"baseline.*differing: gflops_imgsz.*--out"):
+        run_ablation(ABLATIONS / "faster_se.yaml", tmp_path / "fs", train=False,
+                     overrides=["benchmark.imgsz=96"])  # fmt: skip
+
+
+def test_trained_trial_settings_cover_model_data_schedule_and_seed():
+    spec = load_ablation(ABLATIONS / "faster_se.yaml")
+    base, se = expand(spec)[:2]
+    ref = trial_settings(spec, base, 0)
+    check_settings(json.loads(json.dumps(ref)), ref, Path("x.json"), "f.yaml")  # round trip
+    longer = load_ablation(ABLATIONS / "faster_se.yaml", ["train.epochs=7"])
+    changed = {
+        "train": trial_settings(longer, base, 0),
+        "seed": trial_settings(spec, base, 1),
+        "model": trial_settings(spec, se, 0),
+    }  # fmt: skip
+    for key, settings in changed.items():
+        with pytest.raises(AblationError, match=rf"x.json: .*differing: {key}\)"):
+            check_settings(ref, settings, Path("x.json"), "f.yaml")
+    with pytest.raises(AblationError, match="differing: augment, classes, data, model"):
+        check_settings(None, ref, Path("x.json"), "f.yaml")  # older trial without settings
 
 
 def test_table_reports_mean_and_std_over_seeds():
