@@ -1,11 +1,11 @@
 """Synthetic orchard generator: procedurally rendered fruits with exact masks, depth and pose.
 
-Files by concern: :mod:`scene` (random scene description), :mod:`camera` (pinhole model),
+Files by concern: :mod:`scene` (random scene description), :mod:`camera` (undistorted Intrinsics),
 :mod:`render` (z-buffered rasteriser), :mod:`groundtruth` (masks, boxes, occlusion, pose),
 :mod:`writer` (dataset files), :mod:`default` (the cached default dataset).
 """
 
-from fruitnet.data.synthetic.camera import Camera
+from fruitnet.data.synthetic.camera import camera_for_size
 from fruitnet.data.synthetic.default import ensure_default_dataset, fruitnet_home
 from fruitnet.data.synthetic.groundtruth import decode_rle, encode_rle
 from fruitnet.data.synthetic.scene import CLASSES
@@ -13,7 +13,7 @@ from fruitnet.data.synthetic.writer import generate_dataset, render_scene
 
 __all__ = [
     "CLASSES",
-    "Camera",
+    "camera_for_size",
     "decode_rle",
     "encode_rle",
     "ensure_default_dataset",

@@ -15,6 +15,7 @@ import math
 import numpy as np
 from pycocotools import mask as mask_utils
 
+from fruitnet.data.synthetic.camera import sphere_radius_px
 from fruitnet.data.synthetic.render import CALYX_OUTER, Frame, calyx_point
 from fruitnet.data.synthetic.scene import CLASSES, Scene
 
@@ -89,8 +90,8 @@ def build_ground_truth(scene: Scene, frame: Frame) -> dict:
         mh, mw = layer.mask.shape
         amodal[layer.y0 : layer.y0 + mh, layer.x0 : layer.x0 + mw] = layer.mask
         visible = (frame.ids == 2 * i) | (frame.ids == 2 * i + 1)
-        u, v = cam.project(f.center[None])[0]
-        r = cam.sphere_radius_px(f.diameter, f.center[2])
+        u, v = cam.camera_to_pixel(f.center[None])[0]
+        r = sphere_radius_px(cam, f.diameter, f.center[2])
         fruit = _common(
             2 * i, f.class_name, names, "fruit", amodal, visible, frame.image, MIN_VISIBLE_FRACTION
         )
@@ -111,7 +112,7 @@ def build_ground_truth(scene: Scene, frame: Frame) -> dict:
             cu, cv_ = u + r * f.calyx_dir[0], v + r * f.calyx_dir[1]
             # The calyx's camera point is where the image and the depth map put it: the drawn
             # pixel back-projected at the sphere-surface depth, so 2-D and 3-D GT agree.
-            c3 = cam.unproject([cu, cv_], [calyx_point(f)[2]])[0]
+            c3 = cam.pixel_to_camera([cu, cv_], calyx_point(f)[2])
             dx, dy = u - cu, v - cv_
             clayer = frame.layers.get(2 * i + 1)
             if clayer is not None:

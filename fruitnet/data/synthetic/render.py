@@ -14,6 +14,7 @@ from dataclasses import dataclass, field
 import cv2
 import numpy as np
 
+from fruitnet.data.synthetic.camera import sphere_radius_px
 from fruitnet.data.synthetic.scene import BACKGROUND_DEPTH_MM, Branch, Fruit, Leaf, Scene
 
 _SHIFT = 4  # fixed-point bits for sub-pixel polygon drawing
@@ -128,8 +129,8 @@ def background(scene: Scene) -> np.ndarray:
 
 def _fruit(canvas: Canvas, scene: Scene, f: Fruit, obj: int, frame: Frame) -> None:
     cam = scene.camera
-    u, v = cam.project(f.center[None])[0]
-    r = cam.sphere_radius_px(f.diameter, f.center[2])
+    u, v = cam.camera_to_pixel(f.center[None])[0]
+    r = sphere_radius_px(cam, f.diameter, f.center[2])
     win = _window(np.array([u - r, v - r]), np.array([u + r, v + r]), canvas.h, canvas.w)
     if win is None:
         return

@@ -11,7 +11,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from fruitnet.data.synthetic.camera import Camera
+from fruitnet.data.synthetic.camera import sphere_radius_px
+from fruitnet.harvest.camera import Intrinsics
 
 CLASSES = {
     "apple": ["apple"],
@@ -76,7 +77,7 @@ class Branch:
 class Scene:
     """Everything a frame contains."""
 
-    camera: Camera
+    camera: Intrinsics
     kind: str
     fruits: list[Fruit] = field(default_factory=list)
     leaves: list[Leaf] = field(default_factory=list)
@@ -115,7 +116,7 @@ def _tomato(rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray, str, floa
     return albedo, streak, name, ripeness, float(rng.uniform(40, 80))
 
 
-def _fruits(rng: np.random.Generator, cam: Camera, kind: str) -> list[Fruit]:
+def _fruits(rng: np.random.Generator, cam: Intrinsics, kind: str) -> list[Fruit]:
     n = int(rng.integers(3, 13))
     n_clusters = int(rng.integers(1, 4))
     centres = rng.uniform([0.15, 0.15], [0.85, 0.85], (n_clusters, 2)) * [cam.width, cam.height]
@@ -127,7 +128,7 @@ def _fruits(rng: np.random.Generator, cam: Camera, kind: str) -> list[Fruit]:
         z = float(np.clip(cluster_z[k] + rng.normal(0, 120), 400, 1400))
         spread = 0.18 * cam.width
         u, v = np.clip(centres[k] + rng.normal(0, spread, 2), 0, [cam.width - 1, cam.height - 1])
-        center = cam.unproject([[u, v]], [z])[0]
+        center = cam.pixel_to_camera([[u, v]], [z])[0]
         calyx_dir, calyx_angle = None, 0.0
         if kind == "tomato":
             # Off-centre on the visible hemisphere: 15–50° away from the line of sight.
@@ -152,7 +153,7 @@ def _fruits(rng: np.random.Generator, cam: Camera, kind: str) -> list[Fruit]:
     return fruits
 
 
-def _leaf(rng: np.random.Generator, cam: Camera, uv: np.ndarray, depth: float) -> Leaf:
+def _leaf(rng: np.random.Generator, cam: Intrinsics, uv: np.ndarray, depth: float) -> Leaf:
     length = cam.fx * rng.uniform(50, 110) / depth
     width = length * rng.uniform(0.35, 0.55) * rng.uniform(0.6, 1.0)  # tilt foreshortens width
     t = np.linspace(0, 1, 12)
@@ -167,7 +168,7 @@ def _leaf(rng: np.random.Generator, cam: Camera, uv: np.ndarray, depth: float) -
     return Leaf(outline, depth, rgb * rng.uniform(0.7, 1.3), midrib)
 
 
-def _branch(rng: np.random.Generator, cam: Camera, depth: float) -> Branch:
+def _branch(rng: np.random.Generator, cam: Intrinsics, depth: float) -> Branch:
     n = int(rng.integers(3, 6))
     start = rng.uniform(0, 1, 2) * [cam.width, cam.height]
     heading = rng.uniform(0, 2 * np.pi)
@@ -182,7 +183,7 @@ def _branch(rng: np.random.Generator, cam: Camera, depth: float) -> Branch:
     return Branch(np.array(pts), thickness, depth, colour)
 
 
-def sample_scene(rng: np.random.Generator, camera: Camera, kind: str = "apple") -> Scene:
+def sample_scene(rng: np.random.Generator, camera: Intrinsics, kind: str = "apple") -> Scene:
     """Draw a random scene.
 
     Args:
@@ -203,8 +204,8 @@ def sample_scene(rng: np.random.Generator, camera: Camera, kind: str = "apple") 
         leaves.append(_leaf(rng, camera, uv, float(rng.uniform(350, 1700))))
     for f in fruits:  # leaves hugging fruits: just in front of or behind them
         for _ in range(int(rng.poisson(0.9))):
-            uv = camera.project(f.center[None])[0]
-            r = camera.sphere_radius_px(f.diameter, f.center[2])
+            uv = camera.camera_to_pixel(f.center[None])[0]
+            r = sphere_radius_px(camera, f.diameter, f.center[2])
             offset = rng.normal(0, 1.1 * r, 2)
             gap = rng.uniform(10, 80) * (1 if rng.random() < 0.4 else -1)
             depth = f.center[2] + (f.diameter / 2 + gap if gap > 0 else -f.diameter / 2 + gap)

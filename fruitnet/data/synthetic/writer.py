@@ -18,7 +18,7 @@ import cv2
 import numpy as np
 import yaml
 
-from fruitnet.data.synthetic.camera import Camera
+from fruitnet.data.synthetic.camera import camera_for_size
 from fruitnet.data.synthetic.groundtruth import build_ground_truth, yolo_lines
 from fruitnet.data.synthetic.render import render
 from fruitnet.data.synthetic.scene import CLASSES, sample_scene
@@ -45,7 +45,7 @@ def render_scene(
     """
     if not isinstance(rng, np.random.Generator):
         rng = np.random.default_rng(rng)
-    scene = sample_scene(rng, Camera.for_size(imgsz), kind)
+    scene = sample_scene(rng, camera_for_size(imgsz), kind)
     frame = render(scene)
     return frame.image, frame.depth, build_ground_truth(scene, frame)
 
@@ -124,7 +124,7 @@ def generate_dataset(
     else:
         for t in tasks:
             _write_one(t)
-    cam = Camera.for_size(imgsz)
+    cam = camera_for_size(imgsz)
     (out / "camera.json").write_text(json.dumps(cam.to_dict(), indent=2))
     # No ``path`` key: the root is the YAML's folder for fruitnet and for Ultralytics alike
     # (Ultralytics resolves a relative ``path`` against its datasets dir, not the YAML).
