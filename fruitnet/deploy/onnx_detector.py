@@ -22,9 +22,7 @@ import numpy as np
 import torch
 import torch.nn as nn
 
-from fruitnet.data.letterbox import letterbox
 from fruitnet.engine.export import parse_metadata
-from fruitnet.engine.postprocess import scale_boxes
 from fruitnet.engine.predictor import ImageInput, Predictor
 from fruitnet.engine.results import Detections
 
@@ -123,27 +121,21 @@ class OnnxDetector(Predictor):
         self.device = torch.device("cpu")
         self.names = dict(self.metadata["names"])
         h, w = self.metadata["imgsz"][0], self.metadata["imgsz"][-1]
-        self.input_hw = (int(h), int(w))
-        self.imgsz = max(self.input_hw)
+        self._input_hw = (int(h), int(w))
+        self.imgsz = max(self._input_hw)
         self.has_nms = bool(self.metadata["nms"])
         self.output_format = str(self.metadata.get("head_output_format", "xywh_cls"))
         self.conf, self.iou, self.max_det = float(conf), float(iou), int(max_det)
 
     @property
+    def input_hw(self) -> tuple[int, int]:
+        """The exported input ``(H, W)`` (may be non-square)."""
+        return self._input_hw
+
+    @property
     def session(self) -> Any:
         """The ONNX Runtime ``InferenceSession``."""
         return self.model.session
-
-    def preprocess(self, images: Sequence[np.ndarray]) -> tuple[torch.Tensor, list[tuple]]:
-        """The predictor's letterbox, to the exported ``(H, W)`` (which may be non-square)."""
-        if self.input_hw[0] == self.input_hw[1]:
-            return super().preprocess(images)
-        batch, ratio_pads = [], []
-        for img in images:
-            boxed, _, _, ratio_pad = letterbox(np.ascontiguousarray(img), self.input_hw)
-            batch.append(torch.from_numpy(np.ascontiguousarray(boxed.transpose(2, 0, 1))))
-            ratio_pads.append(ratio_pad)
-        return torch.stack(batch).float().div_(255), ratio_pads
 
     def predict_batch(self, images: Sequence[ImageInput], bgr: bool = True) -> list[Detections]:
         """Detect objects in several images; see :meth:`Predictor.predict_batch`."""
@@ -153,20 +145,8 @@ class OnnxDetector(Predictor):
         if not rgb:
             return []
         x, ratio_pads = self.preprocess(rgb)
-        out = []
-        for img, det, rp in zip(rgb, self.model(x), ratio_pads):
-            det = det[det[:, 4] > self.conf][: self.max_det]
-            boxes = scale_boxes(det[:, :4], img.shape[:2], ratio_pad=rp)
-            out.append(
-                Detections(
-                    boxes.numpy(),
-                    det[:, 4].numpy(),
-                    det[:, 5].numpy().astype(np.int64),
-                    dict(self.names),
-                    image_shape=tuple(img.shape[:2]),
-                )
-            )
-        return out
+        dets = [det[det[:, 4] > self.conf][: self.max_det] for det in self.model(x)]
+        return self.to_detections(rgb, dets, ratio_pads)
 
     def __repr__(self) -> str:
         kind = "NMS in graph" if self.has_nms else self.output_format

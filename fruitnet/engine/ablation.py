@@ -20,10 +20,10 @@ variants, as a grid of ``factors`` or an explicit list of ``groups``::
 Every trial (variant × seed) writes ``trials/<variant>/model.yaml`` + ``experiment.yaml``, trains
 through :func:`fruitnet.engine.trainer.train`, is validated (overall and per class P, R, mAP50,
 mAP50-95, Ultralytics definitions) and benchmarked (params, GFLOPs, fp16 weight MB, FPS), and
-stores ``trials/<variant>/seed<k>.json``; finished trials are skipped on re-run, unless the settings
-they depend on (model, data, train, augment, seed) changed, which is an error, not a silent reuse. The table is
-rewritten (``results.md``, ``results.csv``) as each trial finishes; the Markdown renderer is
-:mod:`fruitnet.engine.ablation_table`.
+stores ``trials/<variant>/seed<k>.json``; finished trials are skipped on re-run, unless the
+settings they depend on (model, data, train, augment, seed) changed, which is an error, not a
+silent reuse. The table is rewritten (``results.md``, ``results.csv``) as each trial finishes;
+the Markdown renderer is :mod:`fruitnet.engine.ablation_table`.
 """
 
 from __future__ import annotations

@@ -94,11 +94,16 @@ class Predictor:
         image = image[:, :, :3]
         return image[:, :, ::-1] if bgr else image
 
+    @property
+    def input_hw(self) -> tuple[int, int]:
+        """Network input ``(H, W)`` the images are letterboxed to (``imgsz²``)."""
+        return (self.imgsz, self.imgsz)
+
     def preprocess(self, images: Sequence[np.ndarray]) -> tuple[torch.Tensor, list[tuple]]:
-        """Letterbox RGB images to ``imgsz²``: float batch ``[B, 3, S, S]`` and ratio_pads."""
+        """Letterbox RGB images to :attr:`input_hw`: float batch ``[B, 3, H, W]`` and ratio_pads."""
         batch, ratio_pads = [], []
         for img in images:
-            boxed, _, _, ratio_pad = letterbox(np.ascontiguousarray(img), (self.imgsz, self.imgsz))
+            boxed, _, _, ratio_pad = letterbox(np.ascontiguousarray(img), self.input_hw)
             batch.append(torch.from_numpy(np.ascontiguousarray(boxed.transpose(2, 0, 1))))
             ratio_pads.append(ratio_pad)
         x = torch.stack(batch).to(self.device).float().div_(255)
@@ -126,19 +131,20 @@ class Predictor:
         dets = non_max_suppression(
             pred.float(), self.output_format, self.conf, self.iou, self.max_det
         )
+        return self.to_detections(rgb, dets, ratio_pads)
+
+    def to_detections(
+        self, images: Sequence[np.ndarray], dets: Sequence[torch.Tensor], ratio_pads: list[tuple]
+    ) -> list[Detections]:
+        """Network-space ``[N, 6]`` rows (box, score, class) → per-image :class:`Detections` in
+        each original image's pixels."""
         out = []
-        for img, det, rp in zip(rgb, dets, ratio_pads):
+        for img, det, rp in zip(images, dets, ratio_pads):
             det = det.cpu()
             boxes = scale_boxes(det[:, :4], img.shape[:2], ratio_pad=rp)
-            out.append(
-                Detections(
-                    boxes.numpy(),
-                    det[:, 4].numpy(),
-                    det[:, 5].numpy().astype(np.int64),
-                    dict(self.names),
-                    image_shape=tuple(img.shape[:2]),
-                )  # fmt: skip
-            )
+            classes = det[:, 5].numpy().astype(np.int64)
+            out.append(Detections(boxes.numpy(), det[:, 4].numpy(), classes, dict(self.names),
+                                  image_shape=tuple(img.shape[:2])))  # fmt: skip
         return out
 
     def predict(self, image: ImageInput, bgr: bool = True) -> Detections:
