@@ -165,13 +165,8 @@ def test_ensure_default_dataset(tmp_path: Path, monkeypatch: pytest.MonkeyPatch)
     assert calls and calls[0].name.startswith(".orchard-tomato-v1.tmp")
 
 
-def test_make_synthetic_cli(tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
-    import importlib.util
-
-    path = Path(__file__).resolve().parents[2] / "tools" / "make_synthetic.py"
-    spec = importlib.util.spec_from_file_location("make_synthetic", path)
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
+def test_make_synthetic_cli(tmp_path: Path, capsys: pytest.CaptureFixture, load_tool) -> None:
+    mod = load_tool("make_synthetic")
     args = [
         "--out",
         str(tmp_path / "o"),

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import importlib.util
 from pathlib import Path
 
 import numpy as np
@@ -112,21 +111,16 @@ def test_loader_yields_only_good_samples(bad_dataset: Path, training: bool) -> N
     assert n_targets == 3
 
 
-def _run_check(capsys, *args: str) -> tuple[int, str, str]:
-    """Run tools/check_dataset.py's main() in-process (a subprocess would re-import torch)."""
-    root = Path(__file__).resolve().parents[2]
-    spec = importlib.util.spec_from_file_location(
-        "check_dataset", root / "tools" / "check_dataset.py"
-    )
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    rc = mod.main(list(args))
+def _run_check(tool, capsys, *args: str) -> tuple[int, str, str]:
+    """Run tools/check_dataset.py's main() in-process."""
+    rc = tool.main(list(args))
     out = capsys.readouterr()
     return rc, out.out, out.err
 
 
-def test_check_dataset_cli(bad_dataset: Path, tmp_path: Path, capsys) -> None:
-    rc, out, err = _run_check(capsys, str(bad_dataset), "--splits", "train")
+def test_check_dataset_cli(bad_dataset: Path, tmp_path: Path, capsys, load_tool) -> None:
+    tool = load_tool("check_dataset")
+    rc, out, err = _run_check(tool, capsys, str(bad_dataset), "--splits", "train")
     assert rc == 0, err
     assert "7 images, 3 usable, 4 skipped, 3 instances" in out
     assert "label_duplicate: 1" in out and "class counts" in out
@@ -137,17 +131,17 @@ def test_check_dataset_cli(bad_dataset: Path, tmp_path: Path, capsys) -> None:
     cfg = write_yaml(
         only_bad / "d.yaml", {"path": ".", "train": "images", "val": "images", "names": ["a"]}
     )
-    rc, out, err = _run_check(capsys, str(cfg))
+    rc, out, err = _run_check(tool, capsys, str(cfg))
     assert rc == 1 and "nothing usable" in err
     # missing folder and bad YAML: one line, no traceback
     cfg = write_yaml(
         tmp_path / "m.yaml", {"path": ".", "train": "nope", "val": "nope", "names": ["a"]}
     )
-    rc, out, err = _run_check(capsys, str(cfg))
+    rc, out, err = _run_check(tool, capsys, str(cfg))
     assert rc == 2 and "Traceback" not in err
     assert err.strip().count("\n") == 0 and "'train' path not found" in err
     (tmp_path / "bad.yaml").write_text("train: [unclosed\n")
-    rc, out, err = _run_check(capsys, str(tmp_path / "bad.yaml"))
+    rc, out, err = _run_check(tool, capsys, str(tmp_path / "bad.yaml"))
     assert rc == 2 and "invalid YAML" in err and "Traceback" not in err
 
 

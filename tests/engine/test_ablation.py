@@ -3,12 +3,10 @@
 from __future__ import annotations
 
 import csv
-import importlib.util
 import json
 from pathlib import Path
 
 import pytest
-import torch
 
 import fruitnet
 from fruitnet.builder import load_model_yaml
@@ -28,13 +26,7 @@ from fruitnet.engine.ablation_trial import check_settings, trial_settings
 ROOT = Path(__file__).resolve().parents[2]
 
 
-@pytest.fixture(autouse=True, scope="module")
-def _one_torch_thread():
-    """Small forwards: one thread is faster and immune to OpenMP spinning on a busy machine."""
-    previous = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(previous)
+pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
 
 ABLATIONS = ROOT / "configs" / "ablations"
@@ -201,7 +193,7 @@ def test_dry_run_prints_one_self_contained_command_per_trial(tmp_path):
     assert fruitnet.build_model(model_yaml, nc=1).model[10].type == "SE"
 
 
-def test_bad_ablation_files_are_refused(tmp_path):
+def test_bad_ablation_files_are_refused(tmp_path, load_tool):
     bad = tmp_path / "bad.yaml"
     bad.write_text("model: yolov8.yaml\nfactors: {SE: {on: [missing]}}\n")
     with pytest.raises(AblationError, match="unknown patch 'missing'"):
@@ -209,9 +201,7 @@ def test_bad_ablation_files_are_refused(tmp_path):
     bad.write_text("model: yolov8.yaml\nfactors: {}\ngroups: []\n")
     with pytest.raises(AblationError, match="exactly one of"):
         load_ablation(bad)
-    spec = importlib.util.spec_from_file_location("tool_ablate", ROOT / "tools" / "ablate.py")
-    tool = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(tool)
+    tool = load_tool("ablate")
     assert tool.main([str(bad), "--no-train"]) == 2
     assert tool.main([str(ABLATIONS / "ecc.yaml"), "--seeds", "a,b"]) == 2
 

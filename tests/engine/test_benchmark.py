@@ -3,11 +3,9 @@
 from __future__ import annotations
 
 import csv
-import importlib.util
 from pathlib import Path
 
 import pytest
-import torch
 
 import fruitnet
 from fruitnet.engine.benchmark import benchmark_models, sample_frame, to_markdown, weight_size_mb
@@ -15,13 +13,7 @@ from fruitnet.engine.benchmark import benchmark_models, sample_frame, to_markdow
 ROOT = Path(__file__).resolve().parents[2]
 
 
-@pytest.fixture(autouse=True, scope="module")
-def _one_torch_thread():
-    """Small forwards: one thread is faster and immune to OpenMP spinning on a busy machine."""
-    previous = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(previous)
+pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
 
 TINY = """nc: 1
@@ -36,13 +28,6 @@ head:
 """
 
 
-def _load_tool(name: str):
-    spec = importlib.util.spec_from_file_location(f"tool_{name}", ROOT / "tools" / f"{name}.py")
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
-
-
 def test_weight_size_is_the_fp16_state_dict():
     model = fruitnet.build_model("yolov8n.yaml", nc=80)
     size = weight_size_mb(model)
@@ -50,7 +35,7 @@ def test_weight_size_is_the_fp16_state_dict():
 
 
 @pytest.mark.export
-def test_two_models_side_by_side_in_both_runtimes(tmp_path):
+def test_two_models_side_by_side_in_both_runtimes(tmp_path, load_tool):
     tiny = tmp_path / "tiny.yaml"
     tiny.write_text(TINY)
     rows = benchmark_models(
@@ -70,7 +55,7 @@ def test_two_models_side_by_side_in_both_runtimes(tmp_path):
     table = to_markdown(rows)
     assert table.startswith("| Model | Runtime | Params | GFLOPs | Weights (MB)")
     assert "3,011,043" in table and "letterbox" in table and "thop" in table
-    tool = _load_tool("benchmark")
+    tool = load_tool("benchmark")
     out_csv, out_md = tmp_path / "b.csv", tmp_path / "b.md"
     args = [str(tiny), "--imgsz", "64", "--runs", "2", "--warmup", "0", "--threads", "1"]
     assert tool.main([*args, "--runtime", "onnx", "--csv", str(out_csv), "--md", str(out_md)]) == 0
@@ -80,8 +65,8 @@ def test_two_models_side_by_side_in_both_runtimes(tmp_path):
     assert out_md.read_text().startswith("| Model |")
 
 
-def test_cli_rejects_bad_input(capsys):
-    tool = _load_tool("benchmark")
+def test_cli_rejects_bad_input(capsys, load_tool):
+    tool = load_tool("benchmark")
     assert tool.main(["yolov8n.yaml", "--runtime", "tensorrt"]) == 2
     assert tool.main(["missing.pt", "--runtime", "torch", "--runs", "1"]) == 2
     err = capsys.readouterr().err.strip().splitlines()

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import copy
-import importlib.util
 import math
 import os
 import types
@@ -19,18 +18,11 @@ from fruitnet.engine.export import export_onnx, read_metadata
 from fruitnet.engine.postprocess import non_max_suppression
 
 ort = pytest.importorskip("onnxruntime")
-pytestmark = pytest.mark.export
 
 ROOT = Path(__file__).resolve().parents[2]
 
 
-@pytest.fixture(autouse=True, scope="module")
-def _one_torch_thread():
-    """Small forwards: one thread is faster and immune to OpenMP spinning on a busy machine."""
-    previous = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(previous)
+pytestmark = [pytest.mark.export, pytest.mark.usefixtures("one_torch_thread")]
 
 
 CONFIGS = sorted(p.name for p in (ROOT / "configs" / "models").glob("*.yaml"))
@@ -223,21 +215,14 @@ def test_nms_export_matches_torch_predictor_on_trained_model(tmp_path):
     assert np.abs(want.scores - got.scores).max() < TOL
 
 
-def _load_tool(name: str) -> types.ModuleType:
-    spec = importlib.util.spec_from_file_location(f"tool_{name}", ROOT / "tools" / f"{name}.py")
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
-
-
-def test_cli_writes_next_to_weights_and_rejects_bad_input(tmp_path, capsys):
+def test_cli_writes_next_to_weights_and_rejects_bad_input(tmp_path, capsys, load_tool):
     from fruitnet.engine.checkpoint import save_checkpoint
 
     model = fruitnet.build_model("yolov8n.yaml", nc=1, names=["apple"])
     weights = tmp_path / "best.pt"
     save_checkpoint(weights, {"model_yaml": model.config(), "names": model.names,
                               "state_dict": model.state_dict(), "imgsz": 160})  # fmt: skip
-    tool = _load_tool("export")
+    tool = load_tool("export")
     assert tool.main(["--weights", str(weights)]) == 0
     assert capsys.readouterr().out.strip() == str(tmp_path / "best.onnx")
     meta = read_metadata(tmp_path / "best.onnx")

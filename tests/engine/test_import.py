@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import copy
-import importlib.util
 import os
 import sys
 import types
@@ -24,21 +23,7 @@ from fruitnet.engine.weights_import import (
 ROOT = Path(__file__).resolve().parents[2]
 
 
-@pytest.fixture(autouse=True, scope="module")
-def _one_torch_thread():
-    """Small forwards: one thread is faster and immune to OpenMP spinning on a busy machine."""
-    previous = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(previous)
-
-
-def _load_tool(name: str) -> types.ModuleType:
-    """A ``tools/NAME.py`` script as a module (tools/ is not a package)."""
-    spec = importlib.util.spec_from_file_location(f"tool_{name}", ROOT / "tools" / f"{name}.py")
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
+pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
 
 def _perturb_bn(model: torch.nn.Module) -> None:
@@ -188,8 +173,8 @@ def test_malicious_reduce_is_refused_without_running(tmp_path, payload, named):
     assert not marker.exists()
 
 
-def test_cli_refuses_malicious_checkpoint_with_exit_code_2(tmp_path, capsys):
-    import_tool = _load_tool("import_weights")
+def test_cli_refuses_malicious_checkpoint_with_exit_code_2(tmp_path, capsys, load_tool):
+    import_tool = load_tool("import_weights")
     marker = tmp_path / "pwned"
     path = tmp_path / "evil.pt"
     torch.save({"model": _SystemCall(marker)}, path)

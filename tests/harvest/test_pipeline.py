@@ -1,8 +1,6 @@
 """HarvestPipeline on a drawn tomato with a fake detector; analyze() and tools/analyze.py."""
 
-import importlib.util
 import json
-from pathlib import Path
 
 import cv2
 import numpy as np
@@ -97,14 +95,6 @@ def test_tracking_averages_the_last_n_frames():
     assert rec.diameter_mm_avg is not None
 
 
-def _load_tool():
-    path = Path(__file__).resolve().parents[2] / "tools" / "analyze.py"
-    spec = importlib.util.spec_from_file_location("analyze_tool", path)
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod
-
-
 def test_analyze_writes_json_and_preview(tmp_path):
     s = tomato()
     src = tmp_path / "img"
@@ -123,8 +113,8 @@ def test_analyze_writes_json_and_preview(tmp_path):
 
 
 @pytest.mark.parametrize("flag", ["--weights", "--source", "--camera", "--depth"])
-def test_tool_missing_files_exit_2_with_one_line(tmp_path, capsys, flag):
-    tool = _load_tool()
+def test_tool_missing_files_exit_2_with_one_line(tmp_path, capsys, flag, load_tool):
+    tool = load_tool("analyze")
     img = tmp_path / "x.png"
     cv2.imwrite(str(img), np.zeros((8, 8, 3), np.uint8))
     weights = tmp_path / "w.pt"
