@@ -19,7 +19,7 @@ from fruitnet.data.config import DataConfig
 from fruitnet.data.formats import LabelRecord
 from fruitnet.data.letterbox import letterbox, rect_batch_shapes
 from fruitnet.data.mosaic import Sample, mosaic4
-from fruitnet.data.scan import scan_split
+from fruitnet.data.scan import scan_data_split
 from fruitnet.data.validate import ValidationReport
 
 
@@ -314,13 +314,7 @@ def build_dataset(
     Returns:
         The dataset; its ``report`` lists every skipped image and dropped row.
     """
-    records, report = scan_split(
-        cfg.split(split),
-        cfg.nc,
-        cfg.names,
-        cache=cache,
-        image_roots=[cfg.path, cfg.path / "images"],
-    )
+    records, report = scan_data_split(cfg, split, cache=cache)
     return YoloDataset(
         records,
         cfg.names,

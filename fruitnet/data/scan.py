@@ -11,7 +11,7 @@ from multiprocessing.pool import ThreadPool
 from pathlib import Path
 
 from fruitnet.data.cache import CACHE_SUFFIX, files_hash, load_cache, save_cache
-from fruitnet.data.config import DataConfigError, image_to_label_path, list_images
+from fruitnet.data.config import DataConfig, DataConfigError, image_to_label_path, list_images
 from fruitnet.data.formats import LabelRecord, read_coco_json, read_yolo_label
 from fruitnet.data.validate import ValidationReport, check_image
 
@@ -135,3 +135,12 @@ def scan_split(
         total.n_images_ok += rep.n_images_ok
         total.n_instances += rep.n_instances
     return records, total
+
+
+def scan_data_split(
+    cfg: DataConfig, split: str, cache: bool = True
+) -> tuple[list[LabelRecord], ValidationReport]:
+    """:func:`scan_split` of a data config's ``split`` (COCO file names looked up under the
+    dataset root and its ``images/``)."""
+    return scan_split(cfg.split(split), cfg.nc, cfg.names, cache=cache,
+                      image_roots=[cfg.path, cfg.path / "images"])  # fmt: skip

@@ -6,7 +6,7 @@ import numpy as np
 
 from fruitnet.data.config import DataConfig
 from fruitnet.data.formats import LabelRecord
-from fruitnet.data.scan import scan_split
+from fruitnet.data.scan import scan_data_split
 
 
 def box_sizes_px(records: list[LabelRecord]) -> np.ndarray:
@@ -54,13 +54,7 @@ def split_statistics(
     Returns:
         ``(text, usable image count)``.
     """
-    records, report = scan_split(
-        cfg.split(split),
-        cfg.nc,
-        cfg.names,
-        cache=cache,
-        image_roots=[cfg.path, cfg.path / "images"],
-    )
+    records, report = scan_data_split(cfg, split, cache=cache)
     text = (
         f"[{split}] " + report.summary(max_messages) + "\n" + format_statistics(records, cfg.names)
     )
