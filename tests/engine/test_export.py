@@ -185,30 +185,37 @@ def test_onnx_detector_with_and_without_nms_agree_with_torch_predictor(tmp_path)
     assert np.abs(torch_det.scores - a.scores).max() < TOL
 
 
-def _trained_weights() -> Path | None:
-    env = os.environ.get("FRUITNET_WEIGHTS")
-    if env:
-        return Path(env)
-    found = sorted((ROOT / "runs").glob("train/*/weights/best.pt"), key=os.path.getmtime)
-    return found[-1] if found else None
+@pytest.fixture(scope="module")
+def trained_weights(tmp_path_factory) -> Path:
+    """``FRUITNET_WEIGHTS``, else a YOLOv8n trained here for 10 epochs (160², 48 images): real
+    BatchNorm statistics and score distributions, unlike a random init."""
+    if os.environ.get("FRUITNET_WEIGHTS"):
+        return Path(os.environ["FRUITNET_WEIGHTS"])
+    from fruitnet.data import generate_dataset
+    from fruitnet.engine.trainer import train
+
+    root = tmp_path_factory.mktemp("trained")
+    data = generate_dataset(root / "ds", train=48, val=8, imgsz=160, workers=0)
+    hyp = ["epochs=10", "imgsz=160", "batch=8", "workers=0", "plots=false"]
+    result = train("yolov8n.yaml", [f"data={data}", *hyp, f"project={root}", "name=run"])
+    return result.run_dir / "weights" / "best.pt"
 
 
 @pytest.mark.slow
-def test_nms_export_matches_torch_predictor_on_trained_model(tmp_path):
-    """End-to-end parity on trained weights (``FRUITNET_WEIGHTS`` or the newest runs/train)."""
-    weights = _trained_weights()
-    if weights is None or not weights.is_file():
-        pytest.skip("no trained checkpoint (set FRUITNET_WEIGHTS)")
+def test_nms_export_matches_torch_predictor_on_trained_model(tmp_path, trained_weights):
+    """End-to-end parity of the in-graph NMS export on trained weights."""
     from fruitnet.data.synthetic import render_scene
     from fruitnet.deploy import OnnxDetector
 
     image, _, _ = render_scene(11, imgsz=480)
     image = np.ascontiguousarray(image[:, :400])
-    predictor = fruitnet.load(weights)
-    onnx_path = fruitnet.engine.export.export(weights, out=tmp_path / "t.onnx", nms=True)
+    conf = 0.01  # a short schedule scores low; enough boxes to compare either way
+    predictor = fruitnet.load(trained_weights, conf=conf)
+    onnx_path = fruitnet.engine.export.export(trained_weights, out=tmp_path / "t.onnx", nms=True,
+                                              conf=conf)  # fmt: skip
     want = predictor.predict(image, bgr=False)
-    got = OnnxDetector(onnx_path).predict(image, bgr=False)
-    print(f"{weights}: {len(want)} torch / {len(got)} onnx detections")
+    got = OnnxDetector(onnx_path, conf=conf).predict(image, bgr=False)
+    print(f"{trained_weights}: {len(want)} torch / {len(got)} onnx detections")
     assert len(want) == len(got) > 0
     assert np.array_equal(want.classes, got.classes)
     assert np.abs(want.boxes - got.boxes).max() < 1e-3
