@@ -29,6 +29,8 @@ from typing import Any
 
 import numpy as np
 
+from fruitnet.engine.matching import candidate_rows, key_pairs
+
 IOU_THRESHOLDS = np.linspace(0.5, 0.95, 10)
 RECALL_THRESHOLDS = np.linspace(0.0, 1.0, 101)
 AREA_RANGES = np.array([[0, 1e5**2], [0, 32**2], [32**2, 96**2], [96**2, 1e5**2]], dtype=np.float64)
@@ -208,27 +210,15 @@ def _match(data: CocoArrays, det: np.ndarray, rank: np.ndarray, gt_ign: np.ndarr
     n_g, n_img = len(data.gt_image), data.n_images
     n_a, n_t = len(AREA_RANGES), len(IOU_THRESHOLDS)
     found = [np.zeros((3, 0), dtype=np.int64)]
-    g_order = np.argsort(data.gt_cat * n_img + data.gt_image, kind="stable")
-    g_key = (data.gt_cat * n_img + data.gt_image)[g_order]
-    d_key = data.dt_cat[det] * n_img + data.dt_image[det]
-    lo, cnt = np.searchsorted(g_key, d_key), np.searchsorted(g_key, d_key, "right")
-    cnt -= lo
-    pair_d = np.repeat(np.arange(len(det)), cnt)
-    pair_g = g_order[np.repeat(lo - np.cumsum(cnt) + cnt, cnt) + np.arange(len(pair_d))]
+    pair_d, pair_g = key_pairs(data.dt_cat[det] * n_img + data.dt_image[det],
+                               data.gt_cat * n_img + data.gt_image)  # fmt: skip
     iou = _pair_iou(data.dt_box[det[pair_d]], data.gt_box[pair_g], data.gt_crowd[pair_g])
     cand = iou >= min(IOU_THRESHOLDS[0], 1 - 1e-10)  # no other pair can ever match
     pair_d, pair_g, iou = pair_d[cand], pair_g[cand], iou[cand]
     if not len(pair_d):
         return found[0]
     # One padded row of candidate GTs (in GT order) per detection, rows sorted by rank.
-    rows_d, first, n_cand = np.unique(pair_d, return_index=True, return_counts=True)
-    by_rank = np.argsort(rank[rows_d], kind="stable")
-    rows_d, first, n_cand = rows_d[by_rank], first[by_rank], n_cand[by_rank]
-    col = np.arange(int(n_cand.max()))
-    pad = col >= n_cand[:, None]
-    src = np.minimum(first[:, None] + col, len(pair_d) - 1)
-    cand_g = np.where(pad, 0, pair_g[src])
-    cand_iou = np.where(pad, -1.0, iou[src])
+    rows_d, n_cand, cand_g, cand_iou, pad = candidate_rows(pair_d, pair_g, iou, rank, 0)
     # `used` rows: the GTs, then n_g (never set; crowd GT and padding read it), n_g + 1 (a bin).
     read_g = np.where(data.gt_crowd[cand_g] | pad, n_g, cand_g)
     write_g = np.where(read_g == n_g, n_g + 1, cand_g)

@@ -22,6 +22,7 @@ from typing import Any
 import numpy as np
 
 from fruitnet.engine.coco_eval import CocoArrays, evaluate_arrays
+from fruitnet.engine.matching import candidate_rows, key_pairs
 
 UL_IOU_THRESHOLDS = np.linspace(0.5, 0.95, 10)
 _AP_POINTS = np.linspace(0.0, 1.0, 101)
@@ -113,16 +114,6 @@ def ap_per_class(
     }  # fmt: skip
 
 
-def _pairs(key_d: np.ndarray, key_g: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """All (detection, label) index pairs sharing a group key, labels in their input order."""
-    g_order = np.argsort(key_g, kind="stable")
-    lo = np.searchsorted(key_g[g_order], key_d)
-    cnt = np.searchsorted(key_g[g_order], key_d, "right") - lo
-    pair_d = np.repeat(np.arange(len(key_d)), cnt)
-    pair_g = g_order[np.repeat(lo - np.cumsum(cnt) + cnt, cnt) + np.arange(len(pair_d))]
-    return pair_d, pair_g
-
-
 def match_by_confidence(
     rank: np.ndarray, pair_d: np.ndarray, pair_g: np.ndarray, iou: np.ndarray, n_det: int,
     n_gt: int, thresholds: np.ndarray,
@@ -144,14 +135,8 @@ def match_by_confidence(
     pair_d, pair_g, iou = pair_d[keep], pair_g[keep], iou[keep]
     if not len(pair_d):
         return correct
-    rows, first, n_cand = np.unique(pair_d, return_index=True, return_counts=True)
-    by_rank = np.argsort(rank[rows], kind="stable")
-    rows, first, n_cand = rows[by_rank], first[by_rank], n_cand[by_rank]
-    col = np.arange(int(n_cand.max()))
-    pad = col >= n_cand[:, None]
-    src = np.minimum(first[:, None] + col, len(pair_d) - 1)
-    cand_g = np.where(pad, n_gt, pair_g[src])  # row n_gt: never claimed; row n_gt + 1: a bin
-    cand_iou = np.where(pad, -1.0, iou[src])
+    # padding reads label row n_gt (never claimed); row n_gt + 1 is a bin for misses
+    rows, _, cand_g, cand_iou, _ = candidate_rows(pair_d, pair_g, iou, rank, n_gt)
     claimed = np.zeros((n_gt + 2, len(thresholds)), dtype=bool)
     t_idx = np.arange(len(thresholds))
     bounds = np.flatnonzero(np.diff(rank[rows], prepend=-1, append=-1))
@@ -349,7 +334,7 @@ class DetectionMetrics:
         """
         out = evaluate_arrays(self.coco_arrays(), max_dets=self.max_dets)
         st, n_c = self._stacked(), len(self.class_ids)
-        pair_d, pair_g = _pairs(st["d_img"] * n_c + st["d_cls"], st["g_img"] * n_c + st["g_cls"])
+        pair_d, pair_g = key_pairs(st["d_img"] * n_c + st["d_cls"], st["g_img"] * n_c + st["g_cls"])
         iou = box_iou_pairs(st["d_box"][pair_d], st["g_box"][pair_g])
         correct = match_by_confidence(
             st["d_rank"], pair_d, pair_g, iou, len(st["d_cls"]), len(st["g_cls"]),
