@@ -206,11 +206,14 @@ def test_bad_ablation_files_are_refused(tmp_path, load_tool):
     assert tool.main([str(ABLATIONS / "ecc.yaml"), "--seeds", "a,b"]) == 2
 
 
+TINY_TRIAL = ["data.synthetic.train=16", "data.synthetic.val=8", "data.synthetic.imgsz=96",
+              "train.imgsz=96", "train.epochs=1", "train.batch=8", "benchmark.imgsz=96",
+              "benchmark.runs=2", "benchmark.warmup=1"]  # fmt: skip
+
+
 @pytest.mark.slow
 def test_one_trial_end_to_end_with_a_tiny_schedule(tmp_path):
-    tiny = ["data.synthetic.train=16", "data.synthetic.val=8", "data.synthetic.imgsz=96",
-            "train.imgsz=96", "train.epochs=1", "train.batch=8", "benchmark.imgsz=96",
-            "benchmark.runs=2", "benchmark.warmup=1"]  # fmt: skip
+    tiny = TINY_TRIAL
     (result,) = run_ablation(ABLATIONS / "faster_se.yaml", tmp_path, only="+SE", overrides=tiny)
     assert result["status"] == "done" and result["params"] == 3_019_507
     saved = json.loads((tmp_path / "trials" / "+SE" / "seed0.json").read_text())
@@ -219,3 +222,22 @@ def test_one_trial_end_to_end_with_a_tiny_schedule(tmp_path):
     )
     assert saved["speed"]["torch"]["fps"] > 0
     assert "| +SE | × | ✓ |" in (tmp_path / "results.md").read_text()
+
+
+@pytest.mark.slow
+def test_parallel_trials_then_a_changed_schedule_is_refused(tmp_path):
+    logs: list[str] = []
+    tiny = [*TINY_TRIAL, "benchmark.runtime=torch"]
+    results = run_ablation(ABLATIONS / "faster_se.yaml", tmp_path, jobs=2, overrides=tiny,
+                           log=logs.append)  # fmt: skip
+    assert sorted(r["variant"] for r in results) == sorted(v.name for v in expand(
+        load_ablation(ABLATIONS / "faster_se.yaml")))  # fmt: skip
+    assert all(r["status"] == "done" and r["settings"]["train"]["epochs"] == 1 for r in results)
+    rows = (tmp_path / "results.md").read_text().splitlines()
+    assert [r.split(" | ")[0] for r in rows[2:6]] == [
+        "| baseline", "| +SE", "| +C2f-FasterBlock", "| +C2f-FasterBlock+SE"]  # fmt: skip
+    # same settings: everything skipped; a longer schedule: refused, naming what changed
+    again = run_ablation(ABLATIONS / "faster_se.yaml", tmp_path, overrides=tiny, log=logs.append)
+    assert len(again) == 4 and sum(m.startswith("skip") for m in logs) == 4
+    with pytest.raises(AblationError, match=r"seed0.json: .*differing: train\)"):
+        run_ablation(ABLATIONS / "faster_se.yaml", tmp_path, overrides=[*tiny, "train.epochs=2"])
