@@ -23,6 +23,7 @@ Example:
 from __future__ import annotations
 
 import json
+import os
 import warnings
 from dataclasses import dataclass
 from pathlib import Path
@@ -241,35 +242,28 @@ def export_onnx(
             dynamic_axes[OUTPUT_NAME] = {0: "batch", 2: "anchors"}
         else:
             dynamic_axes[OUTPUT_NAME] = {0: "batch", 1: "anchors"}
-    with torch.no_grad(), warnings.catch_warnings():
-        warnings.simplefilter("ignore")  # tracer warnings about shape-derived Python values
-        torch.onnx.export(
-            graph,
-            dummy,
-            str(out),
-            input_names=[INPUT_NAME],
-            output_names=[OUTPUT_NAME],
-            opset_version=opset,
-            dynamic_axes=dynamic_axes,
-            do_constant_folding=True,
-            dynamo=False,
-        )
-    extra: dict[str, Any] = {
-        "batch": batch,
-        "dynamic": dynamic,
-        "half": False,
-        "int8": False,
-        "nms": nms,
-        "opset": opset,
-        "source": source,
-    }
+    # Written under a temporary name and renamed once checked: a failed export never leaves a
+    # half-written model where a robot would load it.
+    tmp = out.with_name(f".{out.name}.tmp")
+    extra: dict[str, Any] = {"batch": batch, "dynamic": dynamic, "half": False, "int8": False,
+                             "nms": nms, "opset": opset, "source": source}  # fmt: skip
     if nms:
         extra.update(output_format=NMS_OUTPUT_FORMAT, conf=conf, iou=iou, max_det=max_det)
-    write_metadata(out, build_metadata(model, (h, w), **extra))
     try:
-        onnx.checker.check_model(str(out))
-    except onnx.checker.ValidationError as err:
-        raise ExportError(f"{out}: exported model fails onnx.checker: {err}") from None
+        with torch.no_grad(), warnings.catch_warnings():
+            warnings.simplefilter("ignore")  # tracer warnings about shape-derived Python values
+            torch.onnx.export(graph, dummy, str(tmp), input_names=[INPUT_NAME],
+                              output_names=[OUTPUT_NAME], opset_version=opset,
+                              dynamic_axes=dynamic_axes, do_constant_folding=True,
+                              dynamo=False)  # fmt: skip
+        write_metadata(tmp, build_metadata(model, (h, w), **extra))
+        onnx.checker.check_model(str(tmp))
+    except BaseException as err:
+        tmp.unlink(missing_ok=True)
+        if isinstance(err, onnx.checker.ValidationError):
+            raise ExportError(f"{out}: exported model fails onnx.checker: {err}") from None
+        raise
+    os.replace(tmp, out)
     return out
 
 

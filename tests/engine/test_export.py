@@ -65,6 +65,26 @@ def test_every_model_config_exports_with_parity(config, tmp_path):
     assert max(errors) < TOL, errors
 
 
+def test_failed_check_keeps_the_previous_model_and_leaves_no_partial_file(tmp_path, monkeypatch):
+    import onnx
+
+    from fruitnet.engine.export import ExportError
+
+    tiny = {"nc": 1, "backbone": [[-1, 1, "Conv", [8, 3, 2]], [-1, 1, "Conv", [8, 3, 2]],
+                                  [-1, 1, "Conv", [8, 3, 2]]],
+            "head": [[[0, 1, 2], 1, "Detect", ["nc"]]]}  # fmt: skip
+    path = export_onnx(fruitnet.build_model(tiny), tmp_path / "m.onnx", imgsz=64)
+    good = path.read_bytes()
+
+    def broken(_model, *args, **kwargs):
+        raise onnx.checker.ValidationError("planted failure")
+
+    monkeypatch.setattr(onnx.checker, "check_model", broken)
+    with pytest.raises(ExportError, match="m.onnx: exported model fails onnx.checker: planted"):
+        export_onnx(fruitnet.build_model(tiny), path, imgsz=96)
+    assert path.read_bytes() == good and sorted(p.name for p in tmp_path.iterdir()) == ["m.onnx"]
+
+
 def test_metadata_checker_and_static_shapes(tmp_path):
     model = fruitnet.build_model("yolov8n.yaml", nc=2, names=["apple", "calyx"])
     path = export_onnx(model, tmp_path / "s.onnx", imgsz=(256, 320), batch=2)
