@@ -32,14 +32,6 @@ def onnx_metrics(path: Path, data: str, imgsz: int) -> dict:
     return validate(OrtModule(session, read_metadata(path)), data=data, imgsz=imgsz, batch=1)
 
 
-def blob(imgsz: int) -> np.ndarray:
-    from fruitnet.data.letterbox import letterbox
-    from fruitnet.engine.benchmark import sample_frame
-
-    boxed = letterbox(np.ascontiguousarray(sample_frame()[..., ::-1]), (imgsz, imgsz))[0]
-    return np.ascontiguousarray(boxed.transpose(2, 0, 1)[None].astype(np.float32) / 255)
-
-
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--weights", required=True, type=Path)
@@ -52,7 +44,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--md", type=Path)
     args = p.parse_args(argv)
     from fruitnet.data import load_data_config
-    from fruitnet.engine.benchmark import time_onnx_side_by_side
+    from fruitnet.engine.benchmark import frame_blob, time_onnx_side_by_side
     from fruitnet.engine.checkpoint import load_checkpoint
     from fruitnet.engine.export import export
     from fruitnet.engine.validator import validate
@@ -84,7 +76,7 @@ def main(argv: list[str] | None = None) -> int:
         lines += ["", f"mAP50 change INT8 − FP32: {-drop:+.2f} points (COCO-style mAP50).", "",
                   header, "|---|---|---|---|---|---|"]  # fmt: skip
         for size, pair in paths.items():
-            s = time_onnx_side_by_side(pair, blob(size), args.runs, 10, args.threads)
+            s = time_onnx_side_by_side(pair, frame_blob(size), args.runs, 10, args.threads)
             f, q = np.median(s["FP32"]), np.median(s["INT8"])
             speeds.append(f / q)
             p90 = {k: np.percentile(v, 90) for k, v in s.items()}

@@ -59,15 +59,6 @@ def export_both(nc: int, imgsz: int, tmp: Path) -> tuple[Path, Path, int]:
     return fn, ul, int(proc.stdout.strip().splitlines()[-1])
 
 
-def frame_blob(imgsz: int) -> np.ndarray:
-    from fruitnet.data.letterbox import letterbox
-    from fruitnet.engine.benchmark import sample_frame
-
-    rgb = sample_frame()[..., ::-1]
-    boxed = letterbox(np.ascontiguousarray(rgb), (imgsz, imgsz))[0]
-    return np.ascontiguousarray(boxed.transpose(2, 0, 1)[None].astype(np.float32) / 255)
-
-
 def report(samples: dict[str, np.ndarray], header: str) -> str:
     lines = [header, "", "| model | median (ms) | p90 (ms) | mean (ms) | FPS (median) |",
              "|---|---|---|---|---|"]  # fmt: skip
@@ -89,7 +80,7 @@ def main(argv: list[str] | None = None) -> int:
     args = p.parse_args(argv)
     import onnxruntime as ort
 
-    from fruitnet.engine.benchmark import time_onnx_side_by_side
+    from fruitnet.engine.benchmark import frame_blob, time_onnx_side_by_side
 
     with tempfile.TemporaryDirectory() as tmp:
         fn, ul, ul_params = export_both(args.nc, args.imgsz, Path(tmp))

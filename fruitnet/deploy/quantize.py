@@ -209,16 +209,13 @@ def int8_report(
 
     import onnxruntime as ort
 
-    from fruitnet.data.letterbox import letterbox
     from fruitnet.deploy.onnx_detector import OrtModule, session_options
-    from fruitnet.engine.benchmark import sample_frame, time_onnx_side_by_side
+    from fruitnet.engine.benchmark import frame_blob, time_onnx_side_by_side
     from fruitnet.engine.validator import validate
 
     meta = read_metadata(fp32)
     h, w = int(meta["imgsz"][0]), int(meta["imgsz"][-1])
-    boxed = letterbox(np.ascontiguousarray(sample_frame()[..., ::-1]), (h, w))[0]
-    blob = np.ascontiguousarray(boxed.transpose(2, 0, 1)[None].astype(np.float32) / 255)
-    blob = np.repeat(blob, int(meta.get("batch", 1)), 0)
+    blob = frame_blob((h, w), int(meta.get("batch", 1)))
     threads = threads or os.cpu_count() or 1
     times = time_onnx_side_by_side({"fp32": Path(fp32), "int8": Path(int8)}, blob, runs, 5, threads)
     out = {k + "_ms": float(np.median(v)) for k, v in times.items()}

@@ -71,6 +71,17 @@ def sample_frame(source_hw: tuple[int, int] = (720, 1280), seed: int = 0) -> np.
     return cv2.resize(rgb[..., ::-1], (source_hw[1], source_hw[0]), interpolation=cv2.INTER_LINEAR)
 
 
+def frame_blob(hw: int | tuple[int, int], batch: int = 1) -> np.ndarray:
+    """:func:`sample_frame` letterboxed to ``hw`` as the float32 ``[batch, 3, H, W]`` network
+    input in ``[0, 1]`` (RGB), for timing exported models directly."""
+    from fruitnet.data.letterbox import letterbox
+
+    h, w = (hw, hw) if isinstance(hw, int) else hw
+    boxed = letterbox(np.ascontiguousarray(sample_frame()[..., ::-1]), (h, w))[0]
+    blob = boxed.transpose(2, 0, 1)[None].astype(np.float32) / 255
+    return np.ascontiguousarray(np.repeat(blob, batch, 0))
+
+
 def _timed(fn, runs: int, warmup: int) -> np.ndarray:
     for _ in range(warmup):
         fn()

@@ -298,3 +298,13 @@ def test_int8_quantisation_keeps_decode_in_float(tmp_path):
     a = _session(path).run(None, {"images": x})[0]
     b = _session(tmp_path / "q.fp32.onnx").run(None, {"images": x})[0]
     assert a.shape == b.shape and np.isfinite(a).all()
+    # the report tools/export.py --int8 --data prints: timed side by side, validated on val
+    from fruitnet.data import generate_dataset
+    from fruitnet.deploy.quantize import int8_report
+
+    data = generate_dataset(tmp_path / "ds", train=2, val=3, imgsz=160, workers=0)
+    r = int8_report(tmp_path / "q.fp32.onnx", path, data=data, runs=3, threads=1)
+    assert r["fp32_ms"] > 0 and r["int8_ms"] > 0 and r["threads"] == 1
+    assert r["speedup"] == pytest.approx(r["fp32_ms"] / r["int8_ms"])
+    assert 0 <= r["int8_map50"] <= 1 and 0 <= r["fp32_map50_95"] <= r["fp32_map50"] <= 1
+    assert r["map50_change_points"] == pytest.approx(100 * (r["int8_map50"] - r["fp32_map50"]))
