@@ -37,7 +37,6 @@ def main(argv: list[str] | None = None) -> int:
     args = parse_args(argv)
     from fruitnet.builder import ModelConfigError
     from fruitnet.engine.benchmark import RUNTIMES, benchmark_models, to_markdown, write_csv
-    from fruitnet.engine.export import ExportError
 
     runtimes = tuple(r.strip() for r in args.runtime.split(",") if r.strip())
     bad = [r for r in runtimes if r not in RUNTIMES]
@@ -55,7 +54,7 @@ def main(argv: list[str] | None = None) -> int:
             args.models, imgsz=args.imgsz, batch=args.batch, runtimes=runtimes, runs=args.runs,
             warmup=args.warmup, nc=args.nc, threads=args.threads, conf=args.conf,
         )  # fmt: skip
-    except (ExportError, ModelConfigError, FileNotFoundError) as err:
+    except (ValueError, ModelConfigError, FileNotFoundError) as err:  # ExportError is one
         print(f"error: {err}", file=sys.stderr)
         return 2
     table = to_markdown(rows)

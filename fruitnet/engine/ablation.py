@@ -306,8 +306,8 @@ def run_ablation(
         jobs: Trials run in parallel (separate processes; threads split between them).
         only: Run just this variant (name or slug).
         overrides: ``dotted.key=value`` changes of the YAML (``train.epochs=3``).
-        rebench: Re-measure the speed of every finished trial now, one after another in this
-            run (FPS side by side under the same machine load), and update their json.
+        rebench: Re-measure the speed of every finished trial now, all side by side in one run
+            (inference timed in alternating blocks), and update their json.
         log: Progress messages.
     """
     from fruitnet.engine.ablation_table import write_tables
@@ -347,11 +347,11 @@ def run_ablation(
     if rebench:
         from fruitnet.engine.ablation_trial import rebenchmark
 
-        for result in results:
-            if result.get("status") == "done":
-                rebenchmark(spec, result, result_path(out, _by_name(variants, result["variant"]),
-                                                      result["seed"]))  # fmt: skip
-                log(f"re-benchmarked {result['variant']} seed {result['seed']}: {result['speed']}")
+        done = [(r, result_path(out, _by_name(variants, r["variant"]), r["seed"]))
+                for r in results if r.get("status") == "done"]  # fmt: skip
+        rebenchmark(spec, done)
+        for result, _ in done:
+            log(f"re-benchmarked {result['variant']} seed {result['seed']}: {result['speed']}")
     write_tables(spec, variants, results, out)
     return results
 

@@ -123,26 +123,47 @@ def _write_json(path: Path, data: dict[str, Any]) -> None:
     os.replace(tmp, path)
 
 
+def _speed_of(row: Any) -> dict[str, Any]:
+    return {k: getattr(row, k) for k in ("fps", "infer_ms", "threads", "imgsz")}
+
+
 def measure_speed(
-    spec: dict[str, Any], weights: str | Path, name: str, threads: int | None = None
-) -> dict[str, Any]:
-    """FPS and inference ms per benchmarked runtime (``benchmark`` section of the spec)."""
-    from fruitnet.engine.benchmark import benchmark_model
+    spec: dict[str, Any],
+    weights: str | Path | list[str | Path],
+    name: str | list[str],
+    threads: int | None = None,
+) -> dict[str, Any] | list[dict[str, Any]]:
+    """FPS and inference ms per benchmarked runtime (``benchmark`` section of the spec).
 
+    With lists of weights and names, all are timed side by side in one run (alternating blocks,
+    :func:`fruitnet.engine.benchmark.benchmark_models`) and one dict per model is returned.
+    """
+    from fruitnet.engine.benchmark import benchmark_models
+
+    many = isinstance(weights, list)
+    sources, names = (weights, name) if many else ([weights], [name])
     bench = bench_settings(spec)
-    rows = benchmark_model(
-        weights, imgsz=bench["imgsz"], runtimes=bench["runtimes"], runs=bench["runs"],
-        warmup=bench["warmup"], threads=threads, name=name,
+    rows = benchmark_models(
+        sources, imgsz=bench["imgsz"], runtimes=bench["runtimes"], runs=bench["runs"],
+        warmup=bench["warmup"], threads=threads, names=names,
     )  # fmt: skip
-    keys = ("fps", "infer_ms", "threads", "imgsz")
-    return {r.runtime: {k: getattr(r, k) for k in keys} for r in rows}
+    speeds = [{r.runtime: _speed_of(r) for r in rows if r.model == n} for n in names]
+    return speeds if many else speeds[0]
 
 
-def rebenchmark(spec: dict[str, Any], result: dict[str, Any], path: Path) -> dict[str, Any]:
-    """Re-measure a finished trial's speed and rewrite its json (``--rebench``)."""
-    result["speed"] = measure_speed(spec, result["weights"], result["variant"])
-    _write_json(path, result)
-    return result
+def rebenchmark(spec: dict[str, Any], trials: list[tuple[dict[str, Any], Path]]) -> None:
+    """Re-measure finished trials side by side in one run and rewrite their json (``--rebench``).
+
+    Args:
+        trials: ``(result, json path)`` of each finished trial.
+    """
+    if not trials:
+        return
+    names = [f"{r['variant']} s{r['seed']}" for r, _ in trials]
+    speeds = measure_speed(spec, [r["weights"] for r, _ in trials], names)
+    for (result, path), speed in zip(trials, speeds):
+        result["speed"] = speed
+        _write_json(path, result)
 
 
 def run_trial(

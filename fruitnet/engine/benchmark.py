@@ -12,11 +12,14 @@ with the same ``threads``.
 
 from __future__ import annotations
 
+import contextlib
 import copy
 import csv
+import functools
 import os
 import tempfile
 import time
+from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
@@ -93,14 +96,57 @@ def _timed(fn, runs: int, warmup: int) -> np.ndarray:
     return out
 
 
-def _split_timings(predictor, model_fn, image: np.ndarray, batch: int, runs: int, warmup: int):
-    """(pre, inference samples, post) in ms per image for one predictor-like object."""
+def time_side_by_side(
+    fns: dict[str, Callable[[], Any]], runs: int, warmup: int, block: int = 10
+) -> dict[str, np.ndarray]:
+    """Time several callables in alternating blocks, so load drift hits all of them alike.
+
+    Each takes turns for ``block`` runs (the order reversed every round; the first call after a
+    switch is untimed): single-run alternation would let one runtime's still-spinning worker
+    threads compete with the next.
+
+    Returns:
+        Milliseconds per call, per name (``runs`` samples each).
+    """
+    samples: dict[str, list[float]] = {name: [] for name in fns}
+    names = list(fns)
+    for name in names:
+        for _ in range(warmup):
+            fns[name]()
+    for i in range(max(1, -(-runs // block))):
+        for name in names if i % 2 == 0 else names[::-1]:
+            fns[name]()
+            for _ in range(min(block, runs - len(samples[name]))):
+                t = time.perf_counter()
+                fns[name]()
+                samples[name].append((time.perf_counter() - t) * 1000)
+    return {name: np.array(v) for name, v in samples.items()}
+
+
+def time_onnx_side_by_side(
+    paths: dict[str, Path], blob: np.ndarray, runs: int, warmup: int, threads: int, block: int = 10
+) -> dict[str, np.ndarray]:
+    """:func:`time_side_by_side` of ONNX models on the same input, every session with the same
+    options (:func:`fruitnet.deploy.onnx_detector.session_options`)."""
+    import onnxruntime as ort
+
+    from fruitnet.deploy.onnx_detector import session_options
+
+    fns = {}
+    for name, path in paths.items():
+        session = ort.InferenceSession(str(path), sess_options=session_options(threads),
+                                       providers=["CPUExecutionProvider"])  # fmt: skip
+        fns[name] = functools.partial(session.run, None, {session.get_inputs()[0].name: blob})
+    return time_side_by_side(fns, runs, warmup, block)
+
+
+def _pre_post(predictor, model_fn, image: np.ndarray, batch: int, runs: int):
+    """(pre ms, network input, post ms) per image for one predictor-like object."""
     rgb = predictor._to_rgb(image, True)  # BGR → RGB, as predict() does
     pre = _timed(
         lambda: predictor.preprocess([predictor._to_rgb(image, True)]), max(runs // 2, 5), 2
     )
     x, ratio_pads = predictor.preprocess([rgb] * batch)
-    infer = _timed(lambda: model_fn(x), runs, warmup) / batch
     pred = model_fn(x)
 
     def post() -> None:
@@ -111,7 +157,7 @@ def _split_timings(predictor, model_fn, image: np.ndarray, batch: int, runs: int
             scale_boxes(det[:, :4], rgb.shape[:2], ratio_pad=rp)
 
     post_ms = _timed(post, max(runs // 2, 5), 2) / batch
-    return float(np.median(pre)), infer, float(np.median(post_ms))
+    return float(np.median(pre)), x, float(np.median(post_ms))
 
 
 def _row(name, runtime, imgsz, batch, threads, info, pre, infer, post, runs) -> BenchResult:
@@ -133,8 +179,18 @@ def _label(source: str | Path) -> str:
     return path.name
 
 
-def benchmark_model(
-    source: str | Path,
+@contextlib.contextmanager
+def _torch_threads(threads: int):
+    previous = torch.get_num_threads()
+    torch.set_num_threads(threads)
+    try:
+        yield
+    finally:
+        torch.set_num_threads(previous)
+
+
+def benchmark_models(
+    sources: Sequence[str | Path],
     *,
     imgsz: int = 640,
     batch: int = 1,
@@ -146,24 +202,31 @@ def benchmark_model(
     conf: float = 0.25,
     iou: float = 0.7,
     image: np.ndarray | None = None,
-    name: str | None = None,
+    names: Sequence[str] | None = None,
 ) -> list[BenchResult]:
-    """Benchmark one model in each of ``runtimes`` (see module docstring).
+    """Benchmark models side by side in each of ``runtimes`` (see module docstring).
+
+    All models of one runtime are loaded together and their inference is timed in alternating
+    blocks (:func:`time_side_by_side`), so a change of machine load cannot favour one of them.
 
     Args:
-        source: Model YAML (random init) or fruitnet checkpoint.
+        sources: Model YAMLs (random init) or fruitnet checkpoints.
         imgsz: Square network input.
         batch: Images per inference call (times are reported per image).
         runtimes: Any of ``"torch"``, ``"onnx"``.
-        runs: Timed inference runs.
+        runs: Timed inference runs per model.
         warmup: Untimed runs first.
         nc: Classes for a config.
         threads: Compute threads for both runtimes (default: all cores).
         conf: Score threshold of the post-process.
         iou: NMS IoU threshold.
         image: BGR test frame (default :func:`sample_frame`, 1280×720).
-        name: Row label (default: the source's file name).
+        names: Row labels (default: the sources' file names).
+
+    Returns:
+        One row per (model, runtime), models in order, runtimes in ``runtimes`` order.
     """
+    from fruitnet.deploy.onnx_detector import OnnxDetector
     from fruitnet.engine.export import export_onnx, load_model
     from fruitnet.engine.predictor import Predictor
 
@@ -172,80 +235,38 @@ def benchmark_model(
         raise ValueError(f"unknown runtime {bad[0]!r}; choose from {', '.join(RUNTIMES)}")
     threads = int(threads or os.cpu_count() or 1)
     image = sample_frame() if image is None else image
-    loaded = load_model(source, nc=nc)
-    model = loaded.model.float().eval()
-    info = {**profile(model, imgsz), "weight_mb": weight_size_mb(model)}
-    label = name or _label(source)
-    rows = []
-    if "torch" in runtimes:
-        previous = torch.get_num_threads()
-        torch.set_num_threads(threads)
-        try:
-            predictor = Predictor(copy.deepcopy(model).fuse(), imgsz, "cpu", conf, iou)
-            with torch.no_grad():
-                pre, infer, post = _split_timings(
-                    predictor, predictor.model, image, batch, runs, warmup
-                )
-        finally:
-            torch.set_num_threads(previous)
-        rows.append(_row(label, "torch", imgsz, batch, threads, info, pre, infer, post, runs))
-    if "onnx" in runtimes:
-        from fruitnet.deploy.onnx_detector import OnnxDetector
-
-        with tempfile.TemporaryDirectory() as tmp:
-            path = export_onnx(copy.deepcopy(model), Path(tmp) / "m.onnx", imgsz=imgsz, batch=batch)
-            detector = OnnxDetector(path, conf=conf, iou=iou, threads=threads)
-            pre, infer, post = _split_timings(detector, detector.model, image, batch, runs, warmup)
-        rows.append(_row(label, "onnx", imgsz, batch, threads, info, pre, infer, post, runs))
-    return rows
-
-
-def time_onnx_side_by_side(
-    paths: dict[str, Path],
-    blob: np.ndarray,
-    runs: int,
-    warmup: int,
-    threads: int,
-    block: int = 10,
-) -> dict[str, np.ndarray]:
-    """Time ONNX models on the same input in alternating blocks (load drift hits all alike).
-
-    Every session gets the same options (:func:`fruitnet.deploy.onnx_detector.session_options`).
-    Models take turns in blocks of ``block`` runs (the order reversed every round): single-run
-    alternation would let one session's still-spinning worker threads compete with the next.
-
-    Returns:
-        Milliseconds per run, per model name (``runs`` samples each).
-    """
-    import onnxruntime as ort
-
-    from fruitnet.deploy.onnx_detector import session_options
-
-    sessions = {
-        name: ort.InferenceSession(str(p), sess_options=session_options(threads),
-                                   providers=["CPUExecutionProvider"])
-        for name, p in paths.items()
-    }  # fmt: skip
-    feeds = {name: {s.get_inputs()[0].name: blob} for name, s in sessions.items()}
-    samples: dict[str, list[float]] = {name: [] for name in sessions}
-    names = list(sessions)
-    for name in names:
-        for _ in range(warmup):
-            sessions[name].run(None, feeds[name])
-    for i in range(max(1, -(-runs // block))):
-        for name in names if i % 2 == 0 else names[::-1]:
-            sessions[name].run(None, feeds[name])  # first run after a switch: untimed
-            for _ in range(min(block, runs - len(samples[name]))):
-                t = time.perf_counter()
-                sessions[name].run(None, feeds[name])
-                samples[name].append((time.perf_counter() - t) * 1000)
-    return {name: np.array(v) for name, v in samples.items()}
+    labels = list(names) if names is not None else [_label(s) for s in sources]
+    if len(set(labels)) != len(labels):
+        raise ValueError(f"benchmark: duplicate model names {labels}; pass distinct names")
+    models, infos = {}, {}
+    for label, source in zip(labels, sources):
+        model = load_model(source, nc=nc).model.float().eval()
+        models[label] = model
+        infos[label] = {**profile(model, imgsz), "weight_mb": weight_size_mb(model)}
+    rows: dict[tuple[str, str], BenchResult] = {}
+    with tempfile.TemporaryDirectory() as tmp, _torch_threads(threads), torch.no_grad():
+        for runtime in runtimes:
+            fns, pre_post = {}, {}
+            for i, (label, model) in enumerate(models.items()):
+                if runtime == "torch":
+                    runner = Predictor(copy.deepcopy(model).fuse(), imgsz, "cpu", conf, iou)
+                else:
+                    path = export_onnx(copy.deepcopy(model), Path(tmp) / f"m{i}.onnx",
+                                       imgsz=imgsz, batch=batch)  # fmt: skip
+                    runner = OnnxDetector(path, conf=conf, iou=iou, threads=threads)
+                pre, x, post = _pre_post(runner, runner.model, image, batch, runs)
+                fns[label], pre_post[label] = functools.partial(runner.model, x), (pre, post)
+            samples = time_side_by_side(fns, runs, warmup)
+            for label in models:
+                pre, post = pre_post[label]
+                rows[label, runtime] = _row(label, runtime, imgsz, batch, threads, infos[label],
+                                            pre, samples[label] / batch, post, runs)  # fmt: skip
+    return [rows[label, runtime] for label in models for runtime in runtimes]
 
 
-def benchmark_models(sources: list[str], **kwargs: Any) -> list[BenchResult]:
-    """:func:`benchmark_model` for each source, rows in order (same image and settings)."""
-    kwargs.setdefault("image", sample_frame())
-    return [row for source in sources for row in benchmark_model(source, **kwargs)]
+def benchmark_model(source: str | Path, *, name: str | None = None, **kwargs: Any):
+    """:func:`benchmark_models` of one model (``name``: its row label)."""
+    return benchmark_models([source], names=[name] if name else None, **kwargs)
 
 
 MD_COLUMNS = (

@@ -239,5 +239,15 @@ def test_parallel_trials_then_a_changed_schedule_is_refused(tmp_path):
     # same settings: everything skipped; a longer schedule: refused, naming what changed
     again = run_ablation(ABLATIONS / "faster_se.yaml", tmp_path, overrides=tiny, log=logs.append)
     assert len(again) == 4 and sum(m.startswith("skip") for m in logs) == 4
+    # --rebench: every finished trial re-timed side by side, json rewritten
+    for r in again:
+        r["speed"]["torch"]["fps"] = -1.0
+        (tmp_path / "trials" / r["variant"] / "seed0.json").write_text(json.dumps(r))
+    rebenched = run_ablation(ABLATIONS / "faster_se.yaml", tmp_path, overrides=tiny, rebench=True,
+                             log=logs.append)  # fmt: skip
+    for r in rebenched:
+        saved = json.loads((tmp_path / "trials" / r["variant"] / "seed0.json").read_text())
+        assert saved["speed"]["torch"]["fps"] > 0 and saved["speed"]["torch"]["imgsz"] == 96
+    assert sum(m.startswith("re-benchmarked") for m in logs) == 4
     with pytest.raises(AblationError, match=r"seed0.json: .*differing: train\)"):
         run_ablation(ABLATIONS / "faster_se.yaml", tmp_path, overrides=[*tiny, "train.epochs=2"])

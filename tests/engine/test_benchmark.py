@@ -5,10 +5,17 @@ from __future__ import annotations
 import csv
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 import fruitnet
-from fruitnet.engine.benchmark import benchmark_models, sample_frame, to_markdown, weight_size_mb
+from fruitnet.engine.benchmark import (
+    benchmark_models,
+    sample_frame,
+    time_side_by_side,
+    to_markdown,
+    weight_size_mb,
+)
 
 ROOT = Path(__file__).resolve().parents[2]
 
@@ -71,3 +78,23 @@ def test_cli_rejects_bad_input(capsys, load_tool):
     assert tool.main(["missing.pt", "--runtime", "torch", "--runs", "1"]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 2 and all(line.startswith("error:") for line in err)
+
+
+def test_side_by_side_timing_alternates_blocks_and_reverses_order():
+    calls: list[str] = []
+    fns = {name: (lambda name=name: calls.append(name)) for name in "abc"}
+    samples = time_side_by_side(fns, runs=25, warmup=2, block=10)
+    assert {k: len(v) for k, v in samples.items()} == {"a": 25, "b": 25, "c": 25}
+    assert calls[:6] == list("aabbcc")  # warm-up
+    rounds = calls[6:]
+    # round 0: a, b, c; round 1: c, b, a; round 2: a, b, c — each block one untimed call + runs
+    sizes = [11, 11, 11, 11, 11, 11, 6, 6, 6]
+    order = list("abccbaabc")
+    expected = [name for name, n in zip(order, sizes) for _ in range(n)]
+    assert rounds == expected
+    assert all(np.all(v >= 0) for v in samples.values())
+
+
+def test_duplicate_model_names_are_rejected():
+    with pytest.raises(ValueError, match="duplicate model names"):
+        benchmark_models(["yolov8n.yaml", "yolov8n.yaml"], runtimes=("torch",), runs=1)
