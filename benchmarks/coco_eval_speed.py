@@ -21,7 +21,7 @@ import time
 
 import numpy as np
 
-from fruitnet.engine.coco_eval import STAT_NAMES, evaluate_coco
+from fruitnet.evaluation.coco_eval import STAT_NAMES, evaluate_coco
 
 
 def synthetic_coco(

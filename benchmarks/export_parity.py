@@ -4,7 +4,7 @@
    max |onnxruntime − torch (fused)| of the decoded output at 640² and at a second size
    (batch 2, 384×512).
 2. A trained checkpoint exported with ``--nms``: on every validation image, the detections of
-   :class:`fruitnet.deploy.OnnxDetector` against ``fruitnet.load(weights).predict`` (count,
+   :class:`fruitnet.inference.OnnxDetector` against ``fruitnet.load(weights).predict`` (count,
    classes, max box and score differences).
 
 Usage:
@@ -30,7 +30,7 @@ def config_parity(tmp: Path) -> list[str]:
     import onnxruntime as ort
 
     import fruitnet
-    from fruitnet.engine.export import export_onnx
+    from fruitnet.export.onnx_export import export_onnx
 
     lines = ["| config (scale n) | head output | max abs diff 1×640×640 | max abs diff 2×384×512 |",
              "|---|---|---|---|"]  # fmt: skip
@@ -55,8 +55,8 @@ def config_parity(tmp: Path) -> list[str]:
 
 def nms_parity(weights: Path, images: Path, tmp: Path) -> list[str]:
     import fruitnet
-    from fruitnet.deploy import OnnxDetector
-    from fruitnet.engine.export import export
+    from fruitnet.export.onnx_export import export
+    from fruitnet.inference import OnnxDetector
 
     predictor = fruitnet.load(weights)
     path = export(weights, out=tmp / "nms.onnx", nms=True)

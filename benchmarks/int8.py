@@ -23,9 +23,9 @@ import numpy as np
 def onnx_metrics(path: Path, data: str, imgsz: int) -> dict:
     import onnxruntime as ort
 
-    from fruitnet.deploy.onnx_detector import OrtModule, session_options
-    from fruitnet.engine.export import read_metadata
-    from fruitnet.engine.validator import validate
+    from fruitnet.evaluation.validator import validate
+    from fruitnet.export.metadata import read_metadata
+    from fruitnet.inference.onnx_runtime import OrtModule, session_options
 
     session = ort.InferenceSession(str(path), sess_options=session_options(),
                                    providers=["CPUExecutionProvider"])  # fmt: skip
@@ -43,11 +43,11 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--threads", type=int, default=2)
     p.add_argument("--md", type=Path)
     args = p.parse_args(argv)
+    from fruitnet.benchmark.timing import frame_blob, time_onnx_side_by_side
     from fruitnet.data import load_data_config
-    from fruitnet.engine.benchmark import frame_blob, time_onnx_side_by_side
-    from fruitnet.engine.checkpoint import load_checkpoint
-    from fruitnet.engine.export import export
-    from fruitnet.engine.validator import validate
+    from fruitnet.evaluation.validator import validate
+    from fruitnet.export.onnx_export import export
+    from fruitnet.models.checkpoint import load_checkpoint
 
     imgsz = int(load_checkpoint(args.weights).get("imgsz") or 640)
     cfg = load_data_config(args.data)

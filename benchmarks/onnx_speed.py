@@ -4,10 +4,10 @@ Ultralytics' own exporter writes its yolov8n (random init, ``YOLO("yolov8n.yaml"
 download) in a subprocess (``format="onnx"``, opset 17, static 1×3×S×S, ``simplify=False``:
 onnxslim is not installed and would need the network), so that importing ultralytics
 (which sets ``OMP_NUM_THREADS=1``) does not touch this process. fruitnet's yolov8n is exported
-with :func:`fruitnet.engine.export.export_onnx`. Both sessions use the same options
-(:func:`fruitnet.deploy.onnx_detector.session_options`: ORT_ENABLE_ALL, ``--threads`` intra-op
+with :func:`fruitnet.export.onnx_export.export_onnx`. Both sessions use the same options
+(:func:`fruitnet.inference.onnx_runtime.session_options`: ORT_ENABLE_ALL, ``--threads`` intra-op
 threads) and the same letterboxed frame; the two models take turns in blocks of 10 runs
-(:func:`fruitnet.engine.benchmark.time_onnx_side_by_side`), so load drift hits both equally.
+(:func:`fruitnet.benchmark.speed.time_onnx_side_by_side`), so load drift hits both equally.
 
 Usage:
     python benchmarks/onnx_speed.py [--nc 1] [--imgsz 640] [--runs 200] [--threads 2]
@@ -42,7 +42,7 @@ print(sum(p.numel() for p in model.model.parameters()))
 
 def export_both(nc: int, imgsz: int, tmp: Path) -> tuple[Path, Path, int]:
     import fruitnet
-    from fruitnet.engine.export import export_onnx
+    from fruitnet.export.onnx_export import export_onnx
 
     ul = tmp / "ultralytics_yolov8n.onnx"
     work = tmp / "ul"
@@ -80,7 +80,7 @@ def main(argv: list[str] | None = None) -> int:
     args = p.parse_args(argv)
     import onnxruntime as ort
 
-    from fruitnet.engine.benchmark import frame_blob, time_onnx_side_by_side
+    from fruitnet.benchmark.timing import frame_blob, time_onnx_side_by_side
 
     with tempfile.TemporaryDirectory() as tmp:
         fn, ul, ul_params = export_both(args.nc, args.imgsz, Path(tmp))

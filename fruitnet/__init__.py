@@ -1,7 +1,10 @@
 """fruitnet: perception toolkit for fruit-harvesting robots.
 
-Importing the package registers every module (backbones, attention, necks, heads), so names in
-model YAMLs resolve through :mod:`fruitnet.registry`.
+``import fruitnet`` is cheap and changes nothing in the process: no environment variable, no torch
+thread count, no matplotlib backend. Every name below loads on first use; building a model
+(:func:`build_model`, or anything under :mod:`fruitnet.models`) registers every built-in module,
+so names in model YAMLs resolve through :mod:`fruitnet.registry`. Settings that make CPU work
+faster are applied by the ``fruitnet`` command, or explicitly by :func:`configure_cpu`.
 
 Example:
     >>> import fruitnet
@@ -12,59 +15,51 @@ Example:
 
 from __future__ import annotations
 
-import os
-
-# OpenMP's default spin-wait makes 2 compute threads collapse when other jobs share the cores
-# (measured: 1 img/s vs 6.8 img/s training yolov8n); must be set before torch loads.
-os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
-
-from importlib import import_module  # noqa: E402
+from importlib import import_module
 from typing import Any
-
-from fruitnet import attention, backbones, heads, necks, registry  # noqa: F401  (registration)
-from fruitnet.builder import ModelConfigError, build_model
-from fruitnet.config import ConfigError
-from fruitnet.engine.complexity import profile
-from fruitnet.engine.results import Detections
-from fruitnet.model import DetectionModel
-from fruitnet.registry import list_modules
 
 __version__ = "0.1.0"
 
-# Heavier entry points load on first use so that `import fruitnet` stays fast.
-_LAZY = {
-    "load": ("fruitnet.engine.predictor", "load"),
-    "evaluate_coco": ("fruitnet.engine.coco_eval", "evaluate_coco"),
-    "DetectionMetrics": ("fruitnet.engine.metrics", "DetectionMetrics"),
-    "HarvestPipeline": ("fruitnet.harvest", "HarvestPipeline"),
-    "OnnxDetector": ("fruitnet.deploy", "OnnxDetector"),
-    "data": ("fruitnet.data", None),
-    "deploy": ("fruitnet.deploy", None),
-    "engine": ("fruitnet.engine", None),
-    "harvest": ("fruitnet.harvest", None),
+#: Public name → (module, attribute); loaded on first access (PEP 562).
+_API = {
+    "build_model": ("fruitnet.models.builder", "build_model"),
+    "list_modules": ("fruitnet.models.builder", "list_modules"),
+    "profile": ("fruitnet.models.complexity", "profile"),
+    "DetectionModel": ("fruitnet.models.model", "DetectionModel"),
+    "ModelConfigError": ("fruitnet.models.builder", "ModelConfigError"),
+    "ConfigError": ("fruitnet.config", "ConfigError"),
+    "FruitnetError": ("fruitnet.errors", "FruitnetError"),
+    "Detections": ("fruitnet.structures.detections", "Detections"),
+    "Intrinsics": ("fruitnet.structures.camera", "Intrinsics"),
+    "train": ("fruitnet.engine.trainer", "train"),
+    "validate": ("fruitnet.evaluation.validator", "validate"),
+    "evaluate_coco": ("fruitnet.evaluation.coco_eval", "evaluate_coco"),
+    "DetectionMetrics": ("fruitnet.evaluation.metrics", "DetectionMetrics"),
+    "load": ("fruitnet.inference.predictor", "load"),
+    "OnnxDetector": ("fruitnet.inference.onnx_runtime", "OnnxDetector"),
+    "HarvestPipeline": ("fruitnet.harvest.pipeline", "HarvestPipeline"),
+    "configure_cpu": ("fruitnet.device", "configure_cpu"),
 }
+_SUBPACKAGES = (
+    "ablation", "attention", "backbones", "benchmark", "cli", "config", "data", "device",
+    "engine", "errors", "evaluation", "export", "harvest", "heads", "inference", "models",
+    "necks", "ops", "plots", "registry", "structures",
+)  # fmt: skip
 
 
 def __getattr__(name: str) -> Any:
-    if name in _LAZY:
-        module, attr = _LAZY[name]
-        loaded = import_module(module)
-        return loaded if attr is None else getattr(loaded, attr)
+    if name in _API:
+        module, attr = _API[name]
+        value = getattr(import_module(module), attr)
+        globals()[name] = value
+        return value
+    if name in _SUBPACKAGES:
+        return import_module(f"fruitnet.{name}")
     raise AttributeError(f"module 'fruitnet' has no attribute {name!r}")
 
 
-__all__ = [
-    "ConfigError",
-    "DetectionMetrics",
-    "DetectionModel",
-    "Detections",
-    "HarvestPipeline",
-    "ModelConfigError",
-    "OnnxDetector",
-    "build_model",
-    "evaluate_coco",
-    "list_modules",
-    "load",
-    "profile",
-    "registry",
-]
+def __dir__() -> list[str]:
+    return sorted([*globals(), *_API, *_SUBPACKAGES])
+
+
+__all__ = sorted(_API)

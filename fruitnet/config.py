@@ -1,27 +1,142 @@
-"""YAML loading for model and experiment configs: safe parsing, ``base:`` merge, dotted overrides.
+"""Configs: YAML loading, ``base:`` merge, dotted overrides, name resolution and the defaults.
 
-Model graphs use the Ultralytics layer-list format (see :mod:`fruitnet.builder`). Experiment configs
-are plain mappings (``model``, ``data``, ``train``, ``augment``, ...) that may name one ``base:``
-file to inherit from; the base chain is resolved relative to each file, deep-merged, and then
-command-line overrides such as ``train.epochs=50`` are applied. Only ``yaml.safe_load`` is used.
+Three kinds of config ship with fruitnet in ``configs/`` (a top-level folder of the repository,
+installed inside the package as ``fruitnet/configs``): ``models/`` (Ultralytics layer-list
+graphs, :mod:`fruitnet.models.builder`), ``experiments/`` (model + data + train + augment,
+:mod:`fruitnet.engine.experiment`) and ``ablations/`` (:mod:`fruitnet.ablation.spec`), beside
+``defaults.yaml``, the one home of every default value (:func:`defaults`).
+
+:func:`resolve_config` is the one function that turns a config *name* into a file: a path, a
+bare name in the shipped folder, or a model name with its scale letter (``yolov8n.yaml`` is
+``models/yolov8.yaml`` at scale ``n``). Only ``yaml.safe_load`` is used.
 """
 
 from __future__ import annotations
 
 import copy
+import difflib
+import functools
+import os
+import re
 from collections.abc import Iterable, Mapping
 from pathlib import Path
-from typing import Any
+from typing import Any, Union
 
 import yaml
 
+from fruitnet.errors import AblationError, ConfigError, ModelConfigError
+
 PACKAGE_ROOT = Path(__file__).resolve().parent
-REPO_ROOT = PACKAGE_ROOT.parent
-CONFIG_ROOT = REPO_ROOT / "configs"
+#: ``<name><digits><scale letter><suffix>``: ``yolov8n``, ``yolo11s-seg``.
+SCALE_IN_NAME = re.compile(r"^(.*?\d+)([nslmx])((?:[-_].*)?)$")
+KINDS = {"models": "model config", "experiments": "experiment config",
+         "ablations": "ablation config"}  # fmt: skip
+_KIND_ERRORS = {"models": ModelConfigError, "ablations": AblationError}
+#: An override: ``"train.epochs=50"`` (the value parsed as YAML) or ``("train.epochs", 50)``.
+Override = Union[str, tuple[str, Any]]  # noqa: UP007 (a runtime alias)
 
 
-class ConfigError(ValueError):
-    """A config file or override that cannot be used; the message names the file and the fix."""
+def config_root() -> Path:
+    """The folder of shipped configs: ``fruitnet/configs`` in an installed package, else the
+    repository's top-level ``configs/`` (a source checkout or an editable install).
+
+    Raises:
+        ConfigError: Neither holds ``defaults.yaml`` (a broken installation).
+    """
+    for candidate in (PACKAGE_ROOT / "configs", PACKAGE_ROOT.parent / "configs"):
+        if (candidate / "defaults.yaml").is_file():
+            return candidate
+    raise ConfigError(
+        f"fruitnet's configs not found (looked in {PACKAGE_ROOT / 'configs'} and "
+        f"{PACKAGE_ROOT.parent / 'configs'}); reinstall fruitnet"
+    )
+
+
+@functools.lru_cache(maxsize=1)
+def _defaults() -> dict[str, Any]:
+    return load_yaml(config_root() / "defaults.yaml")
+
+
+def defaults(section: str | None = None) -> Any:
+    """A copy of ``configs/defaults.yaml``, or of one section (``train``, ``predict``, ...)."""
+    data = _defaults()
+    return copy.deepcopy(data if section is None else data[section])
+
+
+def fill_defaults(section: str, **values: Any) -> tuple[Any, ...]:
+    """``values`` in the order given, each ``None`` replaced by ``defaults()[section][key]``.
+
+    Example:
+        >>> fill_defaults("predict", conf=None, iou=0.5)
+        (0.25, 0.5)
+    """
+    table = _defaults()[section]
+    return tuple(table[key] if value is None else value for key, value in values.items())
+
+
+def scale_from_name(name: str | os.PathLike) -> tuple[str, str | None]:
+    """``yolov8n.yaml`` → (``yolov8.yaml``, ``"n"``); a name without a scale letter is kept."""
+    path = Path(name)
+    match = SCALE_IN_NAME.match(path.stem)
+    if not match:
+        return path.name, None
+    return f"{match.group(1)}{match.group(3)}{path.suffix}", match.group(2)
+
+
+def resolve_config(
+    name: str | os.PathLike, kind: str | None, base_dir: str | os.PathLike | None = None
+) -> tuple[Path, str | None]:
+    """The file a config name means, and the model scale its name carries.
+
+    Args:
+        name: A path, or a bare file name (``yolov8.yaml``, ``default.yaml``).
+        kind: The shipped folder to search (``models``, ``experiments``, ``ablations``), or
+            ``None`` for a file that is only a path (a data YAML).
+        base_dir: The folder of the config file that names ``name``. Inside a config file, a bare
+            name means a shipped config first (so an experiment named like its model never
+            resolves to itself); given directly (command line, API), a file in the working
+            directory comes first.
+
+    Returns:
+        ``(absolute path, scale letter or None)``. For models a scale letter in the name
+        (``yolov8n.yaml``) is returned; if no file has the full name, the name without it
+        (``yolov8.yaml``) is looked up.
+
+    Raises:
+        ConfigError: Nothing found (:class:`ModelConfigError` for models,
+            :class:`AblationError` for ablations); the message lists where it looked and close
+            matches from the shipped folder.
+    """
+    text = os.fspath(name)
+    path = Path(text).expanduser()
+    shipped = config_root() / kind if kind else None
+    names = [path.name]
+    scale = scale_from_name(path)[1] if kind == "models" else None
+    if scale is not None:
+        names.append(scale_from_name(path)[0])  # yolov8n.yaml → yolov8.yaml
+    if path.is_absolute():
+        candidates = [path.with_name(n) for n in names]
+    elif os.sep in text or "/" in text or shipped is None:  # a path, not a bare name
+        roots = [Path(base_dir)] if base_dir else []
+        candidates = [r / path.with_name(n) for r in [*roots, Path.cwd()] for n in names]
+    elif base_dir:  # a bare name inside a config file: the shipped configs first
+        candidates = [shipped / n for n in names]
+        candidates += [r / n for r in (Path(base_dir), Path.cwd()) for n in names]
+    else:  # a bare name given directly: the working directory first, per name
+        candidates = [c for n in names for c in (Path.cwd() / n, shipped / n)]
+    for candidate in candidates:
+        if candidate.is_file():
+            return candidate.resolve(), scale
+    tried = candidates
+    what = KINDS.get(kind or "", "file")
+    hint = ""
+    if shipped is not None and shipped.is_dir():
+        known = sorted(p.name for p in shipped.glob("*.yaml"))
+        close = difflib.get_close_matches(path.name, known, n=3, cutoff=0.5)
+        hint = f"; did you mean {', '.join(close)}?" if close else ""
+    where = ", ".join(str(p.parent) for p in dict.fromkeys(tried))
+    error = _KIND_ERRORS.get(kind or "", ConfigError)
+    raise error(f"{text}: {what} not found (looked in {where}){hint}")
 
 
 def load_yaml(path: str | Path) -> dict[str, Any]:
@@ -80,8 +195,19 @@ def load_with_base(path: str | Path, _seen: tuple[Path, ...] = ()) -> dict[str, 
     return deep_merge(load_with_base(base_path, (*_seen, path)), data)
 
 
-def parse_override(text: str) -> tuple[list[str], Any]:
-    """Split ``"train.epochs=50"`` into (``["train", "epochs"]``, ``50``); the value is YAML."""
+def parse_override(item: Override) -> tuple[list[str], Any]:
+    """``"train.epochs=50"`` or ``("train.epochs", 50)`` → (``["train", "epochs"]``, ``50``).
+
+    A string's value is parsed as YAML (``50`` is an int); a pair's value is used as given, so a
+    typed command-line flag keeps its type (``--name 001`` stays the string ``"001"``).
+    """
+    if isinstance(item, tuple):
+        key, value = item
+        keys = [k for k in str(key).split(".") if k]
+        if not keys:
+            raise ConfigError(f"override {item!r}: empty key")
+        return keys, value
+    text = item
     if "=" not in text:
         raise ConfigError(f"override {text!r}: expected key=value (e.g. train.epochs=50)")
     key, raw = text.split("=", 1)
@@ -95,8 +221,8 @@ def parse_override(text: str) -> tuple[list[str], Any]:
     return keys, value
 
 
-def apply_overrides(cfg: Mapping[str, Any], overrides: Iterable[str]) -> dict[str, Any]:
-    """Apply dotted ``key=value`` overrides to a copy of ``cfg``.
+def apply_overrides(cfg: Mapping[str, Any], overrides: Iterable[Override]) -> dict[str, Any]:
+    """Apply dotted overrides (:data:`Override`) to a copy of ``cfg``.
 
     Intermediate mappings are created when missing; overriding into a non-mapping raises.
     """
@@ -112,18 +238,3 @@ def apply_overrides(cfg: Mapping[str, Any], overrides: Iterable[str]) -> dict[st
             node = child
         node[keys[-1]] = value
     return out
-
-
-def find_config(name: str | Path, folder: str = "models") -> Path:
-    """Resolve a config path: an existing path as given, else a file in ``configs/<folder>/``.
-
-    ``yolov8n.yaml`` resolves to ``configs/models/yolov8.yaml`` with the scale taken from the name
-    by the builder; this function only finds the file.
-    """
-    path = Path(name)
-    if path.is_file():
-        return path
-    candidate = CONFIG_ROOT / folder / path.name
-    if candidate.is_file():
-        return candidate
-    return path

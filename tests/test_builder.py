@@ -9,7 +9,7 @@ import torch
 import yaml
 
 import fruitnet
-from fruitnet.builder import ModelConfigError, make_divisible, scale_repeats
+from fruitnet.models.builder import ModelConfigError, make_divisible, scale_repeats
 
 GOLDEN = yaml.safe_load((Path(__file__).parent / "golden" / "model_complexity.yaml").read_text())
 
@@ -76,14 +76,14 @@ def test_info_table_lists_every_layer():
 
 
 def test_keyword_args_equal_positional_args():
-    cfg = yaml.safe_load((fruitnet.config.CONFIG_ROOT / "models" / "yolov8.yaml").read_text())
+    cfg = yaml.safe_load((fruitnet.config.config_root() / "models" / "yolov8.yaml").read_text())
     cfg["backbone"][2] = [-1, 3, "C2f", {"out_channels": 128, "shortcut": True}]
     kw_model = fruitnet.build_model(cfg, nc=1, scale="n")
     assert sum(p.numel() for p in kw_model.parameters()) == 3011043
 
 
 def _cfg_with(row_index: int, row):
-    cfg = yaml.safe_load((fruitnet.config.CONFIG_ROOT / "models" / "yolov8.yaml").read_text())
+    cfg = yaml.safe_load((fruitnet.config.config_root() / "models" / "yolov8.yaml").read_text())
     cfg["backbone"][row_index] = row
     return cfg
 
@@ -130,7 +130,7 @@ def test_unknown_scale_and_missing_file():
 
 
 def test_activation_key_is_whitelisted(tmp_path):
-    cfg = yaml.safe_load((fruitnet.config.CONFIG_ROOT / "models" / "yolov8.yaml").read_text())
+    cfg = yaml.safe_load((fruitnet.config.config_root() / "models" / "yolov8.yaml").read_text())
     cfg["activation"] = "nn.ReLU()"
     model = fruitnet.build_model(cfg, scale="n")
     assert isinstance(model.model[0].act, torch.nn.ReLU)

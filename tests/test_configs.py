@@ -7,11 +7,11 @@ import torch
 import yaml
 
 import fruitnet
-from fruitnet.config import CONFIG_ROOT
+from fruitnet.config import config_root
 
 CASES = [
     (path.name, scale)
-    for path in sorted((CONFIG_ROOT / "models").glob("*.yaml"))
+    for path in sorted((config_root() / "models").glob("*.yaml"))
     for scale in (yaml.safe_load(path.read_text()).get("scales") or {None: None})
 ]
 

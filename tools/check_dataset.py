@@ -1,45 +1,10 @@
-"""Validate a dataset: report bad images/labels, class counts and box-size statistics.
+"""`python tools/check_dataset.py ARGS` is `fruitnet check ARGS` (see `fruitnet check --help`)."""
 
-Exits 1 when a split has no usable image, 2 on a config error (missing folder, bad YAML).
-
-Example:
-    python tools/check_dataset.py data.yaml --splits train val
-"""
-
-from __future__ import annotations
-
-import argparse
 import sys
 
-from fruitnet.data import DataConfigError, load_data_config
-from fruitnet.data.stats import split_statistics
+from fruitnet.cli import tool
 
-
-def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("data", help="data YAML")
-    p.add_argument("--splits", nargs="+", default=None, help="splits to check (default: all)")
-    p.add_argument("--max-messages", type=int, default=50, help="problem lines shown per split")
-    p.add_argument("--no-cache", action="store_true", help="ignore and do not write the cache")
-    a = p.parse_args(argv)
-    try:
-        cfg = load_data_config(a.data)
-        splits = a.splits or [s for s in ("train", "val", "test") if getattr(cfg, s)]
-        usable = True
-        for split in splits:
-            text, n_ok = split_statistics(
-                cfg, split, cache=not a.no_cache, max_messages=a.max_messages
-            )
-            print(text)
-            usable &= n_ok > 0
-    except DataConfigError as err:
-        print(f"error: {err}", file=sys.stderr)
-        return 2
-    if not usable:
-        print("error: nothing usable remains in at least one split", file=sys.stderr)
-        return 1
-    return 0
-
+main = tool("check")
 
 if __name__ == "__main__":
     sys.exit(main())

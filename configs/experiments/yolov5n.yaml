@@ -1,5 +1,3 @@
-# YOLOv5n with the original anchor-based head and YOLOv5 loss, on the default data and schedule.
+# YOLOv5n with the original anchor-based head and YOLOv5 loss, on the default experiment's schedule.
 base: default.yaml
-model:
-  cfg: yolov5.yaml
-  scale: n
+model: yolov5n.yaml

@@ -15,33 +15,35 @@ import os
 import random
 from typing import Any
 
-# albumentations asks PyPI for a newer version at import; robots and CI run offline.
-os.environ.setdefault("NO_ALBUMENTATIONS_UPDATE", "1")
+import cv2
+import numpy as np
 
-import albumentations as A  # noqa: E402
-import cv2  # noqa: E402
-import numpy as np  # noqa: E402
+from fruitnet.config import defaults
+from fruitnet.data.letterbox import PAD_VALUE
 
-#: Ultralytics defaults plus the seeds' photometric set (probabilities, 0 = off).
-DEFAULT_AUGMENT: dict[str, float] = {
-    "hsv_h": 0.015,
-    "hsv_s": 0.7,
-    "hsv_v": 0.4,
-    "degrees": 0.0,
-    "translate": 0.1,
-    "scale": 0.5,
-    "shear": 0.0,
-    "fliplr": 0.5,
-    "flipud": 0.0,
-    "mosaic": 1.0,
-    "close_mosaic": 10,
-    "gaussian_noise": 0.0,
-    "salt_pepper": 0.0,
-    "blur": 0.0,
-    "clahe": 0.0,
-    "brightness_contrast": 0.0,
-}
-PAD_VALUE = 114
+
+def _import_albumentations():
+    """albumentations asks PyPI for a newer version at import unless NO_ALBUMENTATIONS_UPDATE is
+    set; robots and CI run offline. The variable is set for the import only and then restored,
+    so importing fruitnet leaves the environment as it was."""
+    previous = os.environ.get("NO_ALBUMENTATIONS_UPDATE")
+    os.environ["NO_ALBUMENTATIONS_UPDATE"] = "1"
+    try:
+        import albumentations
+    finally:
+        if previous is None:
+            del os.environ["NO_ALBUMENTATIONS_UPDATE"]
+        else:
+            os.environ["NO_ALBUMENTATIONS_UPDATE"] = previous
+    return albumentations
+
+
+A = _import_albumentations()
+
+#: The ``augment`` section of ``configs/defaults.yaml``: Ultralytics' defaults plus the seeds'
+#: photometric set (probabilities, 0 = off).
+DEFAULT_AUGMENT: dict[str, float] = defaults("augment")
+
 
 
 class HSVGain(A.ImageOnlyTransform):

@@ -18,12 +18,11 @@ from pathlib import Path
 
 import yaml
 
-IMG_SUFFIXES = (".jpg", ".jpeg", ".png", ".bmp", ".tif", ".tiff", ".webp")
+from fruitnet.data.images import folder_images, is_image
+from fruitnet.errors import DataConfigError
+
 SPLITS = ("train", "val", "test")
 
-
-class DataConfigError(ValueError):
-    """A data YAML that cannot be used; the message names the file and the key or folder."""
 
 
 @dataclass
@@ -139,14 +138,14 @@ def list_images(sources: list[Path]) -> list[Path]:
     files: list[Path] = []
     for src in sources:
         if src.is_dir():
-            files += [p for p in src.rglob("*") if p.suffix.lower() in IMG_SUFFIXES]
+            files += folder_images(src)
         elif src.suffix == ".txt":
             for line in src.read_text().splitlines():
                 line = line.strip()
                 if line:
                     p = Path(line)
                     files.append(p if p.is_absolute() else (src.parent / p))
-        elif src.suffix.lower() in IMG_SUFFIXES:
+        elif is_image(src):
             files.append(src)
         else:
             raise DataConfigError(f"unsupported image source {src} (folder, .txt or .json)")
@@ -160,3 +159,49 @@ def image_to_label_path(image: Path) -> Path:
     if sa in s:
         s = sb.join(s.rsplit(sa, 1))
     return Path(s).with_suffix(".txt")
+
+
+#: What a ``data: {synthetic: {...}}`` entry generates unless it says otherwise.
+SYNTHETIC_SPEC = {"kind": "apple", "train": 200, "val": 50, "imgsz": 320, "seed": 0, "workers": 1}
+
+
+def resolve_data(data: str | os.PathLike | dict | None, root: str | os.PathLike | None = None) -> Path:
+    """The data YAML an experiment's ``data`` value means — the one place this is decided.
+
+    Args:
+        data: ``None`` (the embedded default dataset, generated once under ``$FRUITNET_HOME``), a
+            ``{"synthetic": {kind, train, val, imgsz, seed}}`` mapping (generated once under
+            ``root``) or a data YAML path.
+        root: Where synthetic mappings are generated (default ``$FRUITNET_HOME/datasets``).
+
+    Returns:
+        The absolute path of the data YAML.
+    """
+    from fruitnet.data.synthetic import ensure_default_dataset, fruitnet_home, generate_dataset
+
+    if data is None:
+        return ensure_default_dataset()
+    if isinstance(data, dict) and "synthetic" in data:
+        s = {**SYNTHETIC_SPEC, **data["synthetic"]}
+        folder = Path(root) if root is not None else fruitnet_home() / "datasets"
+        folder = folder / f"{s['kind']}-s{s['seed']}-{s['train']}x{s['val']}-{s['imgsz']}"
+        if not (folder / "data.yaml").is_file():
+            # workers 1 by default: in this process (a fork pool after torch's threads started
+            # can hang)
+            generate_dataset(folder, train=s["train"], val=s["val"], imgsz=s["imgsz"],
+                             seed=s["seed"], kind=s["kind"], workers=s["workers"])  # fmt: skip
+        return (folder / "data.yaml").resolve()
+    if isinstance(data, dict):
+        raise DataConfigError(f"data {data!r}: expected a data YAML path or {{synthetic: {{...}}}}")
+    return Path(data).expanduser().resolve()
+
+
+def data_names(data: str | os.PathLike | dict | None) -> list[str]:
+    """Class names of an experiment's ``data`` value, without generating synthetic data."""
+    from fruitnet.data.synthetic import CLASSES
+
+    if data is None:
+        return list(CLASSES["apple"])
+    if isinstance(data, dict) and "synthetic" in data:
+        return list(CLASSES[data["synthetic"].get("kind", SYNTHETIC_SPEC["kind"])])
+    return list(load_data_config(data).names.values())

@@ -1,4 +1,4 @@
-"""Letterbox resizing and Ultralytics rectangular-batch shapes.
+"""Letterbox resizing, its inverse for boxes, and Ultralytics rectangular-batch shapes.
 
 ``letterbox`` scales an image to fit ``(H, W)`` keeping its aspect ratio and pads the rest with
 grey 114, centred. The returned ``ratio_pad = ((rh, rw), (pad_w, pad_h))`` maps network pixels
@@ -11,6 +11,7 @@ import math
 
 import cv2
 import numpy as np
+import torch
 
 PAD_VALUE = 114
 
@@ -109,3 +110,40 @@ def rect_batch_shapes(
         rel = [hi, 1.0] if hi < 1 else ([1.0, 1 / lo] if lo > 1 else [1.0, 1.0])
         out[sl] = np.ceil(np.array(rel) * imgsz / stride + pad).astype(np.int64) * stride
     return order, out
+
+
+def scale_boxes(
+    boxes: torch.Tensor | np.ndarray,
+    original_shape: tuple[int, int],
+    ratio_pad: tuple | None = None,
+    input_shape: tuple[int, int] | None = None,
+) -> torch.Tensor | np.ndarray:
+    """Map xyxy boxes from the letterboxed network input back to original image pixels.
+
+    Args:
+        boxes: ``[n, 4+]`` xyxy in network-input pixels (extra columns untouched).
+        original_shape: ``(h0, w0)`` of the original image.
+        ratio_pad: ``((rh, rw), (pad_w, pad_h))`` as :func:`letterbox` returns it; computed
+            from ``input_shape`` when omitted.
+        input_shape: ``(h, w)`` of the network input, needed when ``ratio_pad`` is omitted.
+
+    Returns:
+        Boxes in original pixels, clipped to the image (same type as ``boxes``).
+    """
+    if ratio_pad is None:
+        if input_shape is None:
+            raise ValueError("scale_boxes needs ratio_pad or input_shape")
+        _, ratio, (top, _, left, _) = letterbox_params(original_shape, input_shape)
+        ratio_pad = (ratio, (left, top))
+    (gain_h, gain_w), (pad_w, pad_h) = ratio_pad
+    out = boxes.clone() if isinstance(boxes, torch.Tensor) else np.array(boxes, dtype=np.float32)
+    out[:, [0, 2]] = (out[:, [0, 2]] - pad_w) / gain_w
+    out[:, [1, 3]] = (out[:, [1, 3]] - pad_h) / gain_h
+    h0, w0 = original_shape
+    if isinstance(out, torch.Tensor):
+        out[:, [0, 2]] = out[:, [0, 2]].clamp(0, w0)
+        out[:, [1, 3]] = out[:, [1, 3]].clamp(0, h0)
+    else:
+        out[:, [0, 2]] = out[:, [0, 2]].clip(0, w0)
+        out[:, [1, 3]] = out[:, [1, 3]].clip(0, h0)
+    return out

@@ -128,3 +128,11 @@ def build_dataloader(
     return DataLoader(
         dataset, batch_size=batch_size, sampler=sampler, drop_last=drop_last, **common
     )
+
+
+def to_model_input(
+    img: torch.Tensor, device: torch.device, channels_last: bool = False
+) -> torch.Tensor:
+    """uint8 ``[B, 3, H, W]`` → float ``[0, 1]`` on ``device`` (optionally channels-last)."""
+    x = img.to(device, non_blocking=True).float().div_(255)
+    return x.contiguous(memory_format=torch.channels_last) if channels_last else x

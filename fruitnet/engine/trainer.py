@@ -27,27 +27,29 @@ import torch
 import torch.nn as nn
 import yaml
 
+from fruitnet.config import Override
+from fruitnet.data.config import resolve_data
+from fruitnet.data.loader import to_model_input
+from fruitnet.device import cpu_threads, resolve_device, torch_threads
 from fruitnet.engine import distributed as dist
-from fruitnet.engine.checkpoint import load_checkpoint, save_checkpoint
 from fruitnet.engine.ema import ModelEMA, unwrap
 from fruitnet.engine.experiment import load_experiment
+from fruitnet.engine.final_plots import final_plots
 from fruitnet.engine.logger import ResultsCSV, describe, metrics_line, progress
 from fruitnet.engine.optim import Schedule, accumulation, build_optimizer
 from fruitnet.engine.trainer_state import (
     auto_workers,
-    cpu_threads,
     increment_run_dir,
     init_seeds,
     rng_state,
     set_rng_state,
 )
-from fruitnet.engine.validator import Validator, preprocess, resolve_device
+from fruitnet.errors import TrainingError
+from fruitnet.evaluation.validator import Validator
+from fruitnet.models.checkpoint import load_checkpoint, save_checkpoint
 
 Callback = Callable[["Trainer"], None]
 
-
-class TrainingError(RuntimeError):
-    """Training cannot go on (e.g. a non-finite loss); the message says what and where."""
 
 
 @dataclass
@@ -83,8 +85,8 @@ class Trainer:
         callbacks: Mapping[str, Iterable[Callback]] | None = None,
         resume: dict[str, Any] | None = None,
     ) -> None:
-        from fruitnet.builder import build_model
         from fruitnet.data import build_dataloader, build_dataset, load_data_config
+        from fruitnet.models.builder import build_model
 
         self.cfg, self.hyp, self.run_dir = cfg, cfg["train"], run_dir
         self.callbacks = {k: list(v) for k, v in (callbacks or {}).items()}
@@ -94,8 +96,12 @@ class Trainer:
             self.device = torch.device("cuda", self.dist.local_rank)
         self.main = self.dist.is_main
         workers = auto_workers(self.hyp["workers"], self.dist.world_size)
-        if self.device.type == "cpu":
-            torch.set_num_threads(cpu_threads(workers, self.hyp["threads"], self.dist.world_size))
+        # Applied while fit() runs and restored after: training never changes the process.
+        self.threads = (
+            cpu_threads(workers, self.hyp["threads"], self.dist.world_size)
+            if self.device.type == "cpu"
+            else None
+        )
         init_seeds(int(self.hyp["seed"]))
         data = load_data_config(cfg["data"])
         self.imgsz, self.epochs = int(self.hyp["imgsz"]), int(self.hyp["epochs"])
@@ -158,7 +164,8 @@ class Trainer:
                 f", {len(self.train_set)} train / {len(self.validator.dataloader.dataset)} val "
                 f"images at {self.imgsz}, batch {batch}x{self.dist.world_size}, "
                 f"epochs {self.epochs}, {self.hyp['optimizer']} lr0 {self.hyp['lr0']}, "
-                f"device {self.device}, {torch.get_num_threads()} threads, {workers} workers "
+                f"device {self.device}, {self.threads or torch.get_num_threads()} threads, "
+                f"{workers} workers "
                 f"-> {run_dir}",
                 flush=True,
             )
@@ -226,7 +233,7 @@ class Trainer:
             self._fire("on_batch_start")
             ni = i + nb * epoch
             self.schedule.apply(self.optimizer, ni, epoch)
-            x = preprocess(batch["img"], self.device, self.channels_last)
+            x = to_model_input(batch["img"], self.device, self.channels_last)
             targets = batch["targets"].to(self.device)
             with torch.autocast(self.device.type, enabled=self.amp):
                 loss, items = self.criterion(self.model(x), targets)
@@ -263,7 +270,14 @@ class Trainer:
             self.ema.update(self.model)
 
     def fit(self) -> TrainResult:
-        """Train from ``start_epoch`` to ``epochs`` (or an early stop); rank 0 saves and logs."""
+        """Train from ``start_epoch`` to ``epochs`` (or an early stop); rank 0 saves and logs.
+
+        Torch runs with :attr:`threads` compute threads meanwhile (the count is restored after).
+        """
+        with torch_threads(self.threads):
+            return self._fit()
+
+    def _fit(self) -> TrainResult:
         weights = self.run_dir / "weights" if self.main else None
         last = best = None
         if self.main:
@@ -340,7 +354,7 @@ def _scalars(metrics: Mapping[str, Any]) -> dict[str, float]:
 
 def train(
     config: str | Path | Mapping[str, Any] | None = None,
-    overrides: Iterable[str] = (),
+    overrides: Iterable[Override] = (),
     *,
     resume: str | Path | None = None,
     callbacks: Mapping[str, Iterable[Callback]] | None = None,
@@ -349,7 +363,8 @@ def train(
 
     Args:
         config: Experiment YAML, model YAML, mapping, or ``None`` for the defaults.
-        overrides: ``key=value`` strings (``epochs=5``, ``train.batch=8``, ``scale=s``, ...).
+        overrides: ``key=value`` strings (``epochs=5``, ``train.batch=8``, ``scale=s``, ...) or
+            typed ``(key, value)`` pairs.
         resume: A ``last.pt`` to continue from (its saved config is used; ``config`` ignored).
         callbacks: See :class:`Trainer`.
 
@@ -360,8 +375,6 @@ def train(
         ConfigError, DataConfigError, CheckpointError: Bad inputs (one-line messages).
         TrainingError: A non-finite loss (the last good ``last.pt`` is kept).
     """
-    from fruitnet.data import ensure_default_dataset
-
     ckpt = None
     if resume is not None:
         ckpt = load_checkpoint(resume)
@@ -369,8 +382,7 @@ def train(
         run_dir = Path(resume).resolve().parent.parent
     else:
         cfg = load_experiment(config, overrides)
-        if not cfg.get("data"):
-            cfg["data"] = str(ensure_default_dataset())
+        cfg["data"] = str(resolve_data(cfg.get("data")))
         run_dir = None
     info = dist.from_env()
     if info.is_main and run_dir is None:
@@ -383,9 +395,9 @@ def train(
     try:
         result = trainer.fit()
         if info.is_main and cfg["train"]["plots"]:
-            from fruitnet.engine.plots_training import final_plots
-
-            final_plots(trainer, result)
+            with torch_threads(trainer.threads):
+                final_plots(result.run_dir, result.best or result.last, trainer.validator,
+                            trainer.device)  # fmt: skip
     finally:
         dist.cleanup()
     return result

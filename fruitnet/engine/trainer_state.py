@@ -11,6 +11,8 @@ from typing import Any
 import numpy as np
 import torch
 
+from fruitnet.device import available_cores
+
 
 def increment_run_dir(project: str | Path, name: str | None, exist_ok: bool = False) -> Path:
     """``project/name`` (default ``exp``), or the next free ``name2``, ``name3``, ... (created)."""
@@ -86,46 +88,12 @@ def find_last_checkpoint(target: str | Path | None, project: str | Path = "runs/
     return found[-1]
 
 
-def available_cores() -> int:
-    """Cores this process may run on (container CPU limits respected)."""
-    try:
-        return len(os.sched_getaffinity(0))
-    except AttributeError:
-        return os.cpu_count() or 1
-
-
 def auto_workers(value: int | str, world_size: int = 1) -> int:
     """Loader workers: an int as given; ``"auto"`` = ``min(8, cores per process // 2)``.
 
-    On 2 cores that is 1 worker beside 2 compute threads. Measured here (yolov8n, 320², batch
-    16, mosaic on, images/s of training): quiet machine, workers 1: 18.9 / 20.7, workers 0:
-    18.7 / 17.3; machine shared with other jobs (load ~4), workers 1: 12.7 / 11.5, workers 0:
-    14.7 / 12.0, workers 2: 8.4-9.7. Mosaic loading costs ~7 ms of CPU per image against
-    ~70 ms of compute, so overlapping it wins only while a core is free.
+    On 2 cores that is 1 worker beside 2 compute threads (measurements: ``docs/cpu.md``).
     """
     if value != "auto":
         return int(value)
     per_process = available_cores() // max(world_size, 1)
     return min(8, per_process // 2)
-
-
-def cpu_threads(workers: int, requested: int = 0, world_size: int = 1) -> int:
-    """Torch compute threads: ``requested``, else the cores this process may use (≥ 1).
-
-    ``os.sched_getaffinity`` respects container CPU limits; loader workers get their own cores
-    only when there are cores to spare, since starving the compute threads costs more than a
-    late batch on a 2-core machine. Measured here (yolov8n, 320², batch 16, 2 shared cores):
-    with OpenMP's default *active* waiting, 2 threads on an oversubscribed machine collapse to
-    ~1 image/s (threads spin at barriers while another process holds the core) against ~9 with
-    ``OMP_WAIT_POLICY=PASSIVE`` (which ``tools/*.py`` set before torch loads); so when that
-    policy is not set and the load average exceeds the cores, one thread is used.
-    """
-    if requested > 0:
-        return int(requested)
-    cores = available_cores()
-    per_process = max(cores // max(world_size, 1), 1)
-    spare = per_process - workers if per_process > 2 else per_process
-    passive = os.environ.get("OMP_WAIT_POLICY", "").upper() == "PASSIVE"
-    if not passive and hasattr(os, "getloadavg") and os.getloadavg()[0] > cores:
-        return 1
-    return max(spare, 1)

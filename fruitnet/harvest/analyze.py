@@ -13,31 +13,14 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from fruitnet.harvest.camera import Intrinsics
+from fruitnet.data.images import find_images, read_image
 from fruitnet.harvest.draw import draw_records
 from fruitnet.harvest.pipeline import FruitRecord, HarvestPipeline
+from fruitnet.structures.camera import Intrinsics
 
-__all__ = ["IMAGE_SUFFIXES", "analyze", "find_depth", "list_images", "read_depth", "read_rgb"]
+__all__ = ["analyze", "find_depth", "read_depth"]
 
-IMAGE_SUFFIXES = (".jpg", ".jpeg", ".png", ".bmp", ".tif", ".tiff", ".webp")
 _DEPTH_SUFFIXES = (".png", ".tif", ".tiff", ".npy")
-
-
-def list_images(source: str | Path) -> list[Path]:
-    """Image files of ``source`` (a file or a directory, sorted, non-recursive).
-
-    Raises:
-        FileNotFoundError: when ``source`` does not exist or a directory holds no images.
-    """
-    src = Path(source)
-    if src.is_file():
-        return [src]
-    if not src.is_dir():
-        raise FileNotFoundError(f"source not found: {src}")
-    files = sorted(p for p in src.iterdir() if p.suffix.lower() in IMAGE_SUFFIXES)
-    if not files:
-        raise FileNotFoundError(f"no images ({', '.join(IMAGE_SUFFIXES)}) in {src}")
-    return files
 
 
 def find_depth(image: Path, depth: str | Path | None) -> Path | None:
@@ -53,14 +36,6 @@ def find_depth(image: Path, depth: str | Path | None) -> Path | None:
             if cand.is_file() and cand.resolve() != image.resolve():
                 return cand
     return None
-
-
-def read_rgb(path: Path) -> np.ndarray:
-    """An image file as ``[H, W, 3]`` uint8 RGB."""
-    img = cv2.imread(str(path), cv2.IMREAD_COLOR)
-    if img is None:
-        raise ValueError(f"cannot read image {path}")
-    return cv2.cvtColor(img, cv2.COLOR_BGR2RGB)
 
 
 def read_depth(path: Path) -> np.ndarray:
@@ -101,7 +76,7 @@ def analyze(
     Raises:
         FileNotFoundError: for a missing source, depth or camera file.
     """
-    images = list_images(source)
+    images = find_images(source)
     if depth is not None and not Path(depth).exists():
         raise FileNotFoundError(f"depth not found: {depth}")
     if isinstance(camera, (str, Path)):
@@ -112,7 +87,7 @@ def analyze(
         out_dir.mkdir(parents=True, exist_ok=True)
     results = {}
     for path in images:
-        rgb = read_rgb(path)
+        rgb = read_image(path, rgb=True)
         dpath = find_depth(path, depth)
         dmap = None if dpath is None else read_depth(dpath)
         if dmap is not None and dmap.shape != rgb.shape[:2]:

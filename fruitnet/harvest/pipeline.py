@@ -16,7 +16,6 @@ from pathlib import Path
 
 import numpy as np
 
-from fruitnet.engine.results import Detections
 from fruitnet.harvest.calyx import box_center, calyx_pose, match_calyces
 from fruitnet.harvest.camera import Intrinsics, box_centre_depth
 from fruitnet.harvest.diameter import DiameterParams, DiameterResult, estimate_diameter
@@ -25,6 +24,7 @@ from fruitnet.harvest.perception import PerceptionParams, decide
 from fruitnet.harvest.ripeness import RipenessParams, colour_ripeness
 from fruitnet.harvest.tracking import IoUTracker, MovingAverage
 from fruitnet.harvest.transforms import HandEye, apply_transform
+from fruitnet.structures.detections import Detections
 
 __all__ = ["STEPS", "FruitRecord", "HarvestPipeline"]
 
@@ -125,7 +125,7 @@ class HarvestPipeline:
 
     Args:
         detector: An object with ``.predict(image) -> Detections`` or a callable returning
-            :class:`~fruitnet.engine.results.Detections`. Frames are RGB; a ``predict`` with a
+            :class:`~fruitnet.structures.detections.Detections`. Frames are RGB; a ``predict`` with a
             ``bgr`` keyword (fruitnet's torch ``Predictor``) is called with ``bgr=False``.
         camera: Intrinsics, or a path to a camera file (needed for mm and 3-D outputs).
         steps: Subset of :data:`STEPS` to run (default: all).

@@ -4,7 +4,8 @@ Each head owns its decode (eval-mode forward) and builds its own loss (``head.bu
 """
 
 from fruitnet.heads.anchors import AnchorDetect
+from fruitnet.heads.base import Head
 from fruitnet.heads.detect import Detect
 from fruitnet.heads.dfl import DFL
 
-__all__ = ["DFL", "AnchorDetect", "Detect"]
+__all__ = ["DFL", "AnchorDetect", "Detect", "Head"]

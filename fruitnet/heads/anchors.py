@@ -13,7 +13,8 @@ from typing import Any
 import torch
 import torch.nn as nn
 
-from fruitnet.heads.detect import is_exporting
+from fruitnet.heads.base import Head, is_exporting
+from fruitnet.ops.boxes import xywh2xyxy
 from fruitnet.registry import register
 
 YOLOV5_ANCHORS = (
@@ -24,7 +25,7 @@ YOLOV5_ANCHORS = (
 
 
 @register("AnchorDetect", role="head", aliases=("YOLOv5Detect",))
-class AnchorDetect(nn.Module):
+class AnchorDetect(Head):
     """Coupled anchor-based head: one 1×1 Conv2d(c, na·(nc + 5)) per level.
 
     Each of the ``na`` anchors of a cell predicts (x, y, w, h, objectness, classes) as logits;
@@ -56,6 +57,8 @@ class AnchorDetect(nn.Module):
 
     output_format = "xywh_obj_cls"
     loss_names = ("box", "obj", "cls")
+    anchor_axis = 1
+    quant_branches = ("m.",)
 
     def __init__(
         self,
@@ -173,3 +176,11 @@ class AnchorDetect(nn.Module):
         from fruitnet.heads.anchor_loss import AnchorLoss
 
         return AnchorLoss.from_head(self, hyp)
+
+    @classmethod
+    def split_decoded(cls, pred: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """``[B, A, 5 + nc]`` → xyxy ``boxes [B, A, 4]`` and ``scores = objectness × class``.
+
+        With ``nc == 1`` YOLOv5 trains no class loss; the class logit keeps its prior (~1).
+        """
+        return xywh2xyxy(pred[..., :4]), pred[..., 5:] * pred[..., 4:5]

@@ -14,16 +14,12 @@ import torch
 import torch.nn as nn
 
 from fruitnet.backbones.conv import Conv, DWConv
-from fruitnet.heads.dfl import DFL
-from fruitnet.ops.boxes import dist2bbox, make_anchors
+from fruitnet.heads.base import Head, is_exporting
+from fruitnet.heads.dfl import DFL, ExportDFL
+from fruitnet.ops.boxes import dist2bbox, make_anchors, xywh2xyxy
 from fruitnet.registry import register
 
 CLS_BRANCHES = ("conv", "dwconv")
-
-
-def is_exporting() -> bool:
-    """True while tracing / exporting / compiling: shape caches must then be rebuilt in-graph."""
-    return torch.jit.is_tracing() or torch.onnx.is_in_onnx_export() or torch.compiler.is_compiling()
 
 
 def _class_branch(c: int, c3: int, nc: int, kind: str) -> nn.Sequential:
@@ -38,7 +34,7 @@ def _class_branch(c: int, c3: int, nc: int, kind: str) -> nn.Sequential:
 
 
 @register("Detect", role="head", context_kwargs=("cls_branch",))
-class Detect(nn.Module):
+class Detect(Head):
     """Decoupled anchor-free detection head (one box and one class branch per pyramid level).
 
     Box branch per level: Conv(c, c2, 3) → Conv(c2, c2, 3) → Conv2d(c2, 4·reg_max, 1) with
@@ -73,6 +69,8 @@ class Detect(nn.Module):
 
     output_format = "xywh_cls"
     loss_names = ("box", "cls", "dfl")
+    anchor_axis = 2
+    quant_branches = ("cv2.", "cv3.")
 
     def __init__(
         self,
@@ -164,3 +162,14 @@ class Detect(nn.Module):
         from fruitnet.heads.detect_loss import DetectionLoss
 
         return DetectionLoss.from_head(self, hyp)
+
+    @classmethod
+    def split_decoded(cls, pred: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """``[B, 4 + nc, A]`` → xyxy ``boxes [B, A, 4]`` and ``scores [B, A, nc]``."""
+        pred = pred.transpose(1, 2)
+        return xywh2xyxy(pred[..., :4]), pred[..., 4:]
+
+    def prepare_export(self) -> None:
+        """The DFL with its softmax on the last axis (:class:`~fruitnet.heads.dfl.ExportDFL`)."""
+        if isinstance(self.dfl, DFL):
+            self.dfl = ExportDFL(self.dfl)

@@ -9,19 +9,13 @@ from pathlib import Path
 import pytest
 
 import fruitnet
-from fruitnet.builder import load_model_yaml
-from fruitnet.engine.ablation import (
-    AblationError,
-    Variant,
-    dry_run_commands,
-    expand,
-    load_ablation,
-    run_ablation,
-    variant_model_yaml,
-)
-from fruitnet.engine.ablation_patch import PatchError, apply_patches
-from fruitnet.engine.ablation_table import aggregate, to_markdown
-from fruitnet.engine.ablation_trial import check_settings, trial_settings
+from fruitnet.ablation.patch import PatchError, apply_patches
+from fruitnet.ablation.runner import dry_run_commands, run_ablation
+from fruitnet.ablation.spec import Variant, expand, load_ablation, variant_model_yaml
+from fruitnet.errors import AblationError
+from fruitnet.ablation.table import aggregate, to_markdown
+from fruitnet.ablation.trial import check_settings, trial_settings
+from fruitnet.models.builder import load_model_yaml
 
 ROOT = Path(__file__).resolve().parents[2]
 
@@ -185,8 +179,8 @@ def test_dry_run_prints_one_self_contained_command_per_trial(tmp_path):
                          "data.synthetic.val=1", "data.synthetic.imgsz=64"])  # fmt: skip
     lines = dry_run_commands(spec, tmp_path, seeds=[1, 2])
     assert len(lines) == 8
-    assert all("tools/train.py" in line and "train.seed=" in line and "&&" in line
-               and "tools/ablate.py" in line for line in lines)  # fmt: skip
+    assert all("-m fruitnet train " in line and "train.seed=" in line and "&&" in line
+               and "-m fruitnet ablate " in line for line in lines)  # fmt: skip
     model_yaml = tmp_path / "trials" / "+C2f-FasterBlock+SE" / "model.yaml"
     experiment = tmp_path / "trials" / "+C2f-FasterBlock+SE" / "experiment.yaml"
     assert model_yaml.is_file() and str(model_yaml.resolve()) in experiment.read_text()

@@ -9,13 +9,10 @@ import numpy as np
 import pytest
 
 import fruitnet
-from fruitnet.engine.benchmark import (
-    benchmark_models,
-    sample_frame,
-    time_side_by_side,
-    to_markdown,
-    weight_size_mb,
-)
+from fruitnet.benchmark.report import to_markdown
+from fruitnet.benchmark.speed import benchmark_models
+from fruitnet.benchmark.timing import sample_frame, time_side_by_side
+from fruitnet.models.complexity import weight_size_mb
 
 ROOT = Path(__file__).resolve().parents[2]
 

@@ -1,4 +1,4 @@
-"""fruitnet.engine.coco_eval against pycocotools, hand-checked cases, errors and tools/val.py."""
+"""fruitnet.evaluation.coco_eval against pycocotools, hand-checked cases, errors and tools/val.py."""
 
 from __future__ import annotations
 
@@ -15,7 +15,7 @@ import pytest
 from pycocotools.coco import COCO
 from pycocotools.cocoeval import COCOeval
 
-from fruitnet.engine.coco_eval import STAT_NAMES, evaluate_coco
+from fruitnet.evaluation.coco_eval import STAT_NAMES, evaluate_coco
 
 ROOT = Path(__file__).resolve().parents[2]
 

@@ -5,7 +5,6 @@ from __future__ import annotations
 import copy
 import math
 import os
-import types
 from pathlib import Path
 
 import numpy as np
@@ -14,8 +13,10 @@ import torch
 import torch.nn as nn
 
 import fruitnet
-from fruitnet.engine.export import export_onnx, read_metadata
-from fruitnet.engine.postprocess import non_max_suppression
+from fruitnet.export.metadata import read_metadata
+from fruitnet.export.onnx_export import export_onnx
+from fruitnet.heads.base import Head
+from fruitnet.ops.nms import non_max_suppression
 
 ort = pytest.importorskip("onnxruntime")
 
@@ -68,7 +69,7 @@ def test_every_model_config_exports_with_parity(config, tmp_path):
 def test_failed_check_keeps_the_previous_model_and_leaves_no_partial_file(tmp_path, monkeypatch):
     import onnx
 
-    from fruitnet.engine.export import ExportError
+    from fruitnet.export.onnx_export import ExportError
 
     tiny = {"nc": 1, "backbone": [[-1, 1, "Conv", [8, 3, 2]], [-1, 1, "Conv", [8, 3, 2]],
                                   [-1, 1, "Conv", [8, 3, 2]]],
@@ -127,7 +128,7 @@ class _FixedPredictions(nn.Module):
         self.register_buffer("delta", (delta.T if transpose else delta).unsqueeze(0).contiguous())
         self.register_buffer("stride", torch.tensor([8.0, 16.0, 32.0]))
         self.names = {i: f"c{i}" for i in range(nc)}
-        self.head = types.SimpleNamespace(output_format=output_format)
+        self.head = Head.for_output_format(output_format)
 
     def forward(self, images: torch.Tensor) -> torch.Tensor:
         pixel = images[:, 0, 0, 0].view(-1, 1, 1)
@@ -145,7 +146,8 @@ def test_in_graph_nms_equals_torch_nms(output_format, tmp_path):
         x = torch.zeros(batch, 3, 64, 96)
         x[:, 0, 0, 0] = torch.arange(batch, dtype=torch.float32) / 2
         with torch.no_grad():
-            want = non_max_suppression(model(x), output_format, conf=0.25, iou=0.7, max_det=100)
+            boxes, scores = model.head.split_decoded(model(x))
+            want = non_max_suppression(boxes, scores, conf=0.25, iou=0.7, max_det=100)
         got = session.run(None, {"images": x.numpy()})[0]
         assert got.shape == (batch, 100, 6)
         for b in range(batch):
@@ -172,7 +174,7 @@ def _calibrated_detector(config: str, image: np.ndarray) -> nn.Module:
     with torch.no_grad():
         model(torch.cat((x, x.flip(2))))
         model.eval()
-        _, scores = fruitnet.engine.postprocess.to_boxes_scores(model(x), model.head.output_format)
+        _, scores = model.head.split_decoded(model(x))
         shift = math.log(1 / 3) - torch.logit(scores.flatten().sort(descending=True).values[150])
         for branch in model.head.cv3:
             branch[-1].bias.add_(shift)
@@ -181,8 +183,8 @@ def _calibrated_detector(config: str, image: np.ndarray) -> nn.Module:
 
 def test_onnx_detector_with_and_without_nms_agree_with_torch_predictor(tmp_path):
     from fruitnet.data.synthetic import render_scene
-    from fruitnet.deploy import OnnxDetector
-    from fruitnet.engine.predictor import Predictor
+    from fruitnet.inference import OnnxDetector
+    from fruitnet.inference.predictor import Predictor
 
     image, _, _ = render_scene(3, imgsz=320)
     image = np.ascontiguousarray(np.concatenate((image, image[:, :80]), 1))  # 320×400, padded
@@ -225,13 +227,13 @@ def trained_weights(tmp_path_factory) -> Path:
 def test_nms_export_matches_torch_predictor_on_trained_model(tmp_path, trained_weights):
     """End-to-end parity of the in-graph NMS export on trained weights."""
     from fruitnet.data.synthetic import render_scene
-    from fruitnet.deploy import OnnxDetector
+    from fruitnet.inference import OnnxDetector
 
     image, _, _ = render_scene(11, imgsz=480)
     image = np.ascontiguousarray(image[:, :400])
     conf = 0.01  # a short schedule scores low; enough boxes to compare either way
     predictor = fruitnet.load(trained_weights, conf=conf)
-    onnx_path = fruitnet.engine.export.export(trained_weights, out=tmp_path / "t.onnx", nms=True,
+    onnx_path = fruitnet.export.onnx_export.export(trained_weights, out=tmp_path / "t.onnx", nms=True,
                                               conf=conf)  # fmt: skip
     want = predictor.predict(image, bgr=False)
     got = OnnxDetector(onnx_path, conf=conf).predict(image, bgr=False)
@@ -243,7 +245,7 @@ def test_nms_export_matches_torch_predictor_on_trained_model(tmp_path, trained_w
 
 
 def test_cli_writes_next_to_weights_and_rejects_bad_input(tmp_path, capsys, load_tool):
-    from fruitnet.engine.checkpoint import save_checkpoint
+    from fruitnet.models.checkpoint import save_checkpoint
 
     model = fruitnet.build_model("yolov8n.yaml", nc=1, names=["apple"])
     weights = tmp_path / "best.pt"
@@ -273,13 +275,13 @@ def test_int8_quantisation_keeps_decode_in_float(tmp_path):
     import onnx
 
     from fruitnet.data.synthetic import render_scene
-    from fruitnet.deploy.quantize import decode_nodes
+    from fruitnet.export.quantize import decode_nodes, head_branches
 
     calib = tmp_path / "calib"
     calib.mkdir()
     for i in range(4):
         cv2.imwrite(str(calib / f"{i}.png"), render_scene(i, imgsz=160)[0][..., ::-1])
-    path = fruitnet.engine.export.export(
+    path = fruitnet.export.onnx_export.export(
         "yolov8n.yaml", out=tmp_path / "q.onnx", imgsz=160, int8=True, calib=calib, nc=1
     )
     meta = read_metadata(path)
@@ -288,7 +290,7 @@ def test_int8_quantisation_keeps_decode_in_float(tmp_path):
     ops = [n.op_type for n in graph.node]
     assert ops.count("QuantizeLinear") > 50 and ops.count("DequantizeLinear") > 50
     fp32 = onnx.load(str(tmp_path / "q.fp32.onnx"))
-    float_names = set(decode_nodes(fp32))
+    float_names = set(decode_nodes(fp32, head_branches(meta)))
     assert any("dfl" in n for n in float_names) and any("Sigmoid" in n for n in float_names)
     produced_by = {o: n.op_type for n in graph.node for o in n.output}
     convs = {n.name: n for n in graph.node if n.op_type == "Conv"}
@@ -300,7 +302,7 @@ def test_int8_quantisation_keeps_decode_in_float(tmp_path):
     assert a.shape == b.shape and np.isfinite(a).all()
     # the report tools/export.py --int8 --data prints: timed side by side, validated on val
     from fruitnet.data import generate_dataset
-    from fruitnet.deploy.quantize import int8_report
+    from fruitnet.benchmark.int8 import int8_report
 
     data = generate_dataset(tmp_path / "ds", train=2, val=3, imgsz=160, workers=0)
     r = int8_report(tmp_path / "q.fp32.onnx", path, data=data, runs=3, threads=1)

@@ -12,8 +12,8 @@ import pytest
 import torch
 
 import fruitnet
-from fruitnet.engine.checkpoint import load_checkpoint, model_from_checkpoint
-from fruitnet.engine.weights_import import (
+from fruitnet.models.checkpoint import load_checkpoint, model_from_checkpoint
+from fruitnet.models.weights_import import (
     ImportWeightsError,
     UnsafeCheckpointError,
     import_weights,

@@ -1,4 +1,4 @@
-"""fruitnet.engine.metrics: hand-checked AP, P/R/F1, matching, confusion matrix, COCO parity."""
+"""fruitnet.evaluation.metrics: hand-checked AP, P/R/F1, matching, confusion matrix, COCO parity."""
 
 from __future__ import annotations
 
@@ -11,9 +11,9 @@ import torch
 from pycocotools.coco import COCO
 from pycocotools.cocoeval import COCOeval
 
-from fruitnet.engine.coco_eval import STAT_NAMES
-from fruitnet.engine.metrics import DetectionMetrics, compute_ap, match_by_confidence
-from fruitnet.engine.plots_metrics import plot_metrics
+from fruitnet.evaluation.coco_eval import STAT_NAMES
+from fruitnet.evaluation.metrics import DetectionMetrics, compute_ap, match_by_confidence
+from fruitnet.plots.metrics import plot_metrics
 
 GT_AB = np.array([[0, 0, 10, 10], [20, 0, 30, 10]], dtype=np.float64)  # two 10x10 labels
 

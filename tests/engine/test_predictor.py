@@ -10,9 +10,9 @@ import pytest
 import torch
 
 import fruitnet
-from fruitnet.engine.checkpoint import save_checkpoint
-from fruitnet.engine.predict_sources import predict_source
-from fruitnet.engine.predictor import PredictError, Predictor, load
+from fruitnet.inference.predictor import PredictError, Predictor, load
+from fruitnet.inference.sources import predict_source
+from fruitnet.models.checkpoint import save_checkpoint
 
 IMGSZ = 64
 

@@ -16,11 +16,11 @@ import torch.nn as nn
 
 from fruitnet.config import ConfigError
 from fruitnet.data import generate_dataset
-from fruitnet.engine.checkpoint import load_checkpoint, model_from_checkpoint
 from fruitnet.engine.ema import ModelEMA
 from fruitnet.engine.experiment import load_experiment
 from fruitnet.engine.optim import Schedule, accumulation, build_optimizer, param_groups
 from fruitnet.engine.trainer import TrainingError, train
+from fruitnet.models.checkpoint import load_checkpoint, model_from_checkpoint
 
 REPO = Path(__file__).resolve().parents[2]
 TINY = ["imgsz=64", "batch=4", "workers=0", "threads=1", "plots=false", "seed=3"]
@@ -152,7 +152,8 @@ def test_experiment_base_overrides_and_model_yaml(tmp_path):
     assert exp["augment"]["mosaic"] == 0 and exp["augment"]["close_mosaic"] == 5
     model = load_experiment(REPO / "configs/models/yolov8.yaml", ["scale=s", "scale=0.3"])
     assert model["model"]["scale"] == "s" and model["augment"]["scale"] == 0.3
-    assert load_experiment("yolov8n.yaml")["model"]["cfg"] == "yolov8n.yaml"
+    named = load_experiment("yolov8n.yaml")["model"]  # resolved once: the file and its scale
+    assert named == {"cfg": str(REPO / "configs/models/yolov8.yaml"), "scale": "n"}
     same_name = load_experiment(REPO / "configs/experiments/yolov8-faster-se.yaml")
     assert same_name["model"]["cfg"] == str(REPO / "configs/models/yolov8-faster-se.yaml")
     with pytest.raises(ConfigError, match="did you mean epochs"):

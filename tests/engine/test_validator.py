@@ -13,14 +13,15 @@ import yaml
 
 import fruitnet
 from fruitnet.data import build_dataloader, build_dataset, load_data_config
-from fruitnet.engine.checkpoint import save_checkpoint
-from fruitnet.engine.validator import (
+from fruitnet.evaluation.report import format_metrics_table
+from fruitnet.evaluation.validator import (
     Validator,
     fitness,
-    format_metrics_table,
     gt_in_original_pixels,
     validate,
 )
+from fruitnet.heads import Detect
+from fruitnet.models.checkpoint import save_checkpoint
 
 # Two non-square 80x60 images: letterboxed to 64x64 they are scaled by 0.8 and padded 8 px.
 BOXES = {"a": [(0, 0.5, 0.5, 0.25, 0.3), (1, 0.2, 0.3, 0.1, 0.2)], "b": [(0, 0.7, 0.6, 0.3, 0.4)]}
@@ -80,7 +81,7 @@ class Oracle(nn.Module):
     def __init__(self, loader, nc: int = 2) -> None:
         super().__init__()
         self.dummy = nn.Parameter(torch.zeros(1))
-        self.head = type("Head", (), {"output_format": "xywh_cls"})()
+        self.head = Detect  # the layout of the outputs below
         self.outputs = []
         for batch in loader:
             b, (h, w) = len(batch["im_files"]), batch["img"].shape[2:]

@@ -6,10 +6,10 @@ import cv2
 import numpy as np
 import pytest
 
-from fruitnet.engine.results import Detections
 from fruitnet.harvest.analyze import analyze
 from fruitnet.harvest.pipeline import HarvestPipeline
 from fruitnet.harvest.transforms import HandEye, rigid_transform
+from fruitnet.structures.detections import Detections
 
 from .scenes import make_scene
 

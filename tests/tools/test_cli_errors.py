@@ -19,7 +19,7 @@ REPO = Path(__file__).resolve().parents[2]
 @pytest.fixture(scope="module")
 def runs(tmp_path_factory) -> dict[str, subprocess.CompletedProcess]:
     import fruitnet
-    from fruitnet.engine.checkpoint import save_checkpoint
+    from fruitnet.models.checkpoint import save_checkpoint
 
     tmp = tmp_path_factory.mktemp("cli")
     data = tmp / "data.yaml"

@@ -1,4 +1,4 @@
-"""The synthetic orchard's camera: an undistorted :class:`~fruitnet.harvest.camera.Intrinsics`.
+"""The synthetic orchard's camera: an undistorted :class:`~fruitnet.structures.camera.Intrinsics`.
 
 Camera frame: x right, y down, z forward (mm). Pixel centres sit at integer coordinates
 (OpenCV convention), so the principal point of a W×H image is ``((W-1)/2, (H-1)/2)``. The
@@ -16,7 +16,7 @@ import math
 
 import numpy as np
 
-from fruitnet.harvest.camera import Intrinsics
+from fruitnet.structures.camera import Intrinsics
 
 
 def camera_for_size(width: int, height: int | None = None, hfov_deg: float = 50.0) -> Intrinsics:

@@ -12,7 +12,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from fruitnet.data.synthetic.camera import sphere_radius_px
-from fruitnet.harvest.camera import Intrinsics
+from fruitnet.structures.camera import Intrinsics
 
 CLASSES = {
     "apple": ["apple"],

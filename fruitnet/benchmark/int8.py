@@ -1,0 +1,66 @@
+"""INT8 against FP32 for one exported model: the speed-up and the change of mAP.
+
+Speed: median latency of alternating blocks of runs on a letterboxed 1280×720 frame
+(:func:`fruitnet.benchmark.timing.time_onnx_side_by_side`). Accuracy: COCO-style mAP50 /
+mAP50-95 of both graphs from the project's validator (conf 0.001, IoU 0.7) on a data YAML's val
+split.
+"""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import numpy as np
+import onnxruntime as ort
+
+from fruitnet.benchmark.timing import frame_blob, time_onnx_side_by_side
+from fruitnet.evaluation.validator import validate
+from fruitnet.export.metadata import read_metadata
+from fruitnet.inference.onnx_runtime import OrtModule, session_options
+
+
+def int8_report(
+    fp32: str | Path,
+    int8: str | Path,
+    data: str | Path | None = None,
+    runs: int = 30,
+    threads: int | None = None,
+) -> dict[str, float]:
+    """Speed-up of an INT8 model over its FP32 source, and its mAP change on ``data``'s val set
+    (module docstring; accuracy only with ``data``).
+
+    Returns:
+        ``fp32_ms``, ``int8_ms``, ``speedup``, ``threads``; with ``data`` also ``fp32_map50``,
+        ``int8_map50``, ``fp32_map50_95``, ``int8_map50_95`` and ``map50_change_points``.
+    """
+    meta = read_metadata(fp32)
+    h, w = int(meta["imgsz"][0]), int(meta["imgsz"][-1])
+    blob = frame_blob((h, w), int(meta.get("batch", 1)))
+    threads = threads or os.cpu_count() or 1
+    times = time_onnx_side_by_side({"fp32": Path(fp32), "int8": Path(int8)}, blob, runs, 5, threads)
+    out = {k + "_ms": float(np.median(v)) for k, v in times.items()}
+    out["speedup"] = out["fp32_ms"] / out["int8_ms"]
+    out["threads"] = threads
+    if data is not None:
+        for name, path in (("fp32", fp32), ("int8", int8)):
+            session = ort.InferenceSession(str(path), sess_options=session_options(threads),
+                                           providers=["CPUExecutionProvider"])  # fmt: skip
+            model = OrtModule(session, read_metadata(path))
+            m = validate(model, data=str(data), imgsz=max(h, w), batch=int(meta.get("batch", 1)))
+            out[f"{name}_map50"], out[f"{name}_map50_95"] = m["map50"], m["map50_95"]
+        out["map50_change_points"] = 100 * (out["int8_map50"] - out["fp32_map50"])
+    return out
+
+
+def format_int8_report(report: dict[str, float], data: str | Path | None = None) -> str:
+    """One line: the speed-up (and, with ``data``, the mAP50 change) of an :func:`int8_report`."""
+    r = report
+    line = (f"INT8 speed-up {r['speedup']:.2f}x ({r['fp32_ms']:.1f} -> {r['int8_ms']:.1f} ms "
+            f"median, {r['threads']} threads)")  # fmt: skip
+    if data is not None:
+        line += (
+            f"; mAP50 {r['fp32_map50']:.4f} -> {r['int8_map50']:.4f} "
+            f"({r['map50_change_points']:+.2f} points) on the val split of {data}"
+        )
+    return line

@@ -1,0 +1,54 @@
+"""Benchmark tables: the Markdown table (with the conventions it uses) and the CSV of all fields."""
+
+from __future__ import annotations
+
+import csv
+from dataclasses import asdict
+from pathlib import Path
+
+from fruitnet.benchmark.speed import BenchResult
+from fruitnet.models.complexity import FLOPS_CONVENTION
+
+MD_COLUMNS = (
+    ("Model", "model"), ("Runtime", "runtime"), ("Params", "params"), ("GFLOPs", "gflops"),
+    ("Weights (MB)", "weight_mb"), ("Threads", "threads"), ("Pre (ms)", "pre_ms"),
+    ("Inference median (ms)", "infer_ms"), ("Inference p90 (ms)", "infer_p90_ms"),
+    ("NMS (ms)", "post_ms"), ("Total (ms)", "total_ms"), ("FPS", "fps"),
+    ("FPS (inference)", "fps_infer"),
+)  # fmt: skip
+
+
+def to_markdown(rows: list[BenchResult], source_hw: tuple[int, int] = (720, 1280)) -> str:
+    """A Markdown table plus the conventions it uses."""
+    lines = [
+        "| " + " | ".join(title for title, _ in MD_COLUMNS) + " |",
+        "|" + "---|" * len(MD_COLUMNS),
+    ]
+    for row in rows:
+        values = asdict(row)
+        cells = [
+            f"{values[key]:,}" if key == "params" else str(values[key]) for _, key in MD_COLUMNS
+        ]
+        lines.append("| " + " | ".join(cells) + " |")
+    if rows:
+        r = rows[0]
+        lines += [
+            "",
+            f"Input {r.imgsz}×{r.imgsz}, batch {r.batch}, times per image: pre-process = letterbox "
+            f"+ normalise of a {source_hw[1]}×{source_hw[0]} frame; inference median and p90 over "
+            f"{r.runs} runs after warm-up; NMS = non_max_suppression + scale_boxes. FPS = 1000 / "
+            f"total. GFLOPs: {FLOPS_CONVENTION}, unfused. Weights: fp16 state dict as saved "
+            "(MB = 10^6 bytes).",
+        ]
+    return "\n".join(lines) + "\n"
+
+
+def write_csv(rows: list[BenchResult], path: str | Path) -> Path:
+    """All fields of every row as CSV."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with path.open("w", newline="") as fh:
+        writer = csv.DictWriter(fh, fieldnames=list(BenchResult.__dataclass_fields__))
+        writer.writeheader()
+        writer.writerows(asdict(r) for r in rows)
+    return path

@@ -1,0 +1,40 @@
+"""Detect objects in an image, a folder of images or a video with a trained checkpoint.
+
+Writes annotated images (or an annotated .mp4 for a video) and predictions.json to --out.
+Exits 2 with a one-line error for a bad checkpoint, a missing source or an undecodable image.
+
+Examples:
+    fruitnet predict --weights runs/train/exp/weights/best.pt --source orchard.jpg
+    fruitnet predict --weights best.pt --source images/ --conf 0.4 --out runs/predict
+    fruitnet predict --weights best.pt --source row3.mp4
+"""
+
+from __future__ import annotations
+
+import argparse
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--weights", required=True, help="fruitnet checkpoint (.pt)")
+    p.add_argument("--source", required=True, help="image file, folder of images, or video")
+    p.add_argument("--conf", type=float, help="minimum score (default: predict.conf)")
+    p.add_argument("--iou", type=float, help="NMS IoU threshold (default: predict.iou)")
+    p.add_argument("--imgsz", type=int, help="input size (default: the training size)")
+    p.add_argument("--device", default="cpu")
+    p.add_argument("--out", default="runs/predict", help="output folder")
+    p.add_argument("--no-save", action="store_true", help="write only predictions.json")
+
+
+def run(args: argparse.Namespace) -> int:
+    from fruitnet.inference.predictor import load
+    from fruitnet.inference.sources import predict_source
+
+    predictor = load(args.weights, args.device, args.conf, args.iou, args.imgsz)
+    result = predict_source(predictor, args.source, args.out, save_images=not args.no_save)
+    if "frames" in result:
+        n = sum(len(f["detections"]) for f in result["frames"])
+        print(f"{len(result['frames'])} frames, {n} detections -> {args.out}/{result['output']}")
+    else:
+        n = sum(len(r["detections"]) for r in result["images"])
+        print(f"{len(result['images'])} images, {n} detections -> {args.out}/predictions.json")
+    return 0

@@ -1,0 +1,201 @@
+"""Validation: run a detector over a validation loader and measure it with DetectionMetrics.
+
+Per batch: uint8 images → float ``/255`` → eval forward (decoded predictions) → NMS (conf 0.001,
+IoU 0.7, max_det 300: the mAP settings of REFERENCE §5) → boxes mapped back to original image
+pixels through each sample's ``ratio_pad`` → :class:`~fruitnet.evaluation.metrics.DetectionMetrics`,
+fed with the ground truth in the same original pixels.
+
+Example:
+    >>> metrics = validate("runs/train/exp/weights/best.pt")  # doctest: +SKIP
+    >>> metrics["map50"], metrics["map50_95"]  # doctest: +SKIP
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Mapping
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+import torch.nn as nn
+from torchvision.ops import box_convert
+
+from fruitnet.config import fill_defaults
+from fruitnet.data.config import load_data_config, resolve_data
+from fruitnet.data.dataset import build_dataset
+from fruitnet.data.letterbox import scale_boxes
+from fruitnet.data.loader import build_dataloader, to_model_input
+from fruitnet.device import resolve_device
+from fruitnet.ops.nms import non_max_suppression
+
+PLOT_IMAGES = 16
+
+
+def fitness(metrics: Mapping[str, float]) -> float:
+    """Ultralytics' model fitness: ``0.1·mAP50 + 0.9·mAP50-95``."""
+    return 0.1 * float(metrics.get("map50", 0.0)) + 0.9 * float(metrics.get("map50_95", 0.0))
+
+
+def new_metrics(names: Mapping[int, str]):
+    """A fresh :class:`DetectionMetrics` for these class names."""
+    from fruitnet.evaluation.metrics import DetectionMetrics
+
+    return DetectionMetrics(dict(names))
+
+
+def gt_in_original_pixels(
+    targets: torch.Tensor, index: int, input_hw: tuple[int, int], ori_shape, ratio_pad
+) -> tuple[np.ndarray, np.ndarray]:
+    """Ground truth of image ``index`` as original-pixel xyxy boxes and class ids."""
+    rows = targets[targets[:, 0] == index]
+    h, w = input_hw
+    xyxy = box_convert(
+        rows[:, 2:6] * torch.tensor([w, h, w, h], dtype=rows.dtype), "cxcywh", "xyxy"
+    )
+    boxes = scale_boxes(xyxy, tuple(ori_shape), ratio_pad=ratio_pad)
+    return boxes.numpy().astype(np.float32), rows[:, 1].numpy().astype(np.int64)
+
+
+class Validator:
+    """Runs models over one validation loader.
+
+    Args:
+        dataloader: Yields :func:`fruitnet.data.collate` batches (no augmentation).
+        names: Class id → name.
+        device: Where the model runs.
+        conf: NMS confidence floor.
+        iou: NMS IoU threshold.
+        max_det: Detections kept per image.
+    """
+
+    def __init__(
+        self,
+        dataloader,
+        names: Mapping[int, str],
+        device: str | torch.device = "cpu",
+        conf: float | None = None,
+        iou: float | None = None,
+        max_det: int | None = None,
+    ) -> None:
+        self.dataloader = dataloader
+        self.names = dict(names)
+        self.device = torch.device(device)
+        self.conf, self.iou, self.max_det = fill_defaults(
+            "train", val_conf=conf, val_iou=iou, max_det=max_det
+        )
+        self.metrics = None
+        self.plot_batch: dict[str, Any] | None = None
+
+    @torch.inference_mode()
+    def run(self, model: nn.Module, keep_plot_batch: bool = False) -> dict[str, Any]:
+        """Validate ``model`` (switched to eval mode; its train mode is restored after).
+
+        Returns:
+            ``DetectionMetrics.compute()`` plus ``fitness``, ``n_images`` and ``speed_ms``
+            (pre-process, inference, NMS per image).
+        """
+        was_training = model.training
+        model.eval()
+        head = model.head
+        channels_last = next(model.parameters()).is_contiguous(memory_format=torch.channels_last)
+        amp = self.device.type == "cuda"
+        self.metrics = new_metrics(self.names)
+        self.plot_batch = None
+        times, n_images, image_id = np.zeros(3), 0, 0
+        for batch in self.dataloader:
+            t0 = time.perf_counter()
+            x = to_model_input(batch["img"], self.device, channels_last)
+            t1 = time.perf_counter()
+            with torch.autocast(self.device.type, enabled=amp):
+                pred = model(x)
+            t2 = time.perf_counter()
+            boxes, scores = head.split_decoded(pred.float())
+            dets = non_max_suppression(
+                boxes, scores, self.conf, self.iou, self.max_det, multi_label=True
+            )
+            times += (t1 - t0, t2 - t1, time.perf_counter() - t2)
+            targets = batch["targets"]
+            for i, det in enumerate(dets):
+                det = det.cpu()
+                ori, rp = batch["ori_shapes"][i], batch["ratio_pad"][i]
+                boxes = scale_boxes(det[:, :4], tuple(ori), ratio_pad=rp).numpy()
+                gt_boxes, gt_cls = gt_in_original_pixels(targets, i, x.shape[2:], ori, rp)
+                self.metrics.update(
+                    boxes, det[:, 4].numpy(), det[:, 5].numpy().astype(np.int64),
+                    gt_boxes, gt_cls, image_id=image_id,
+                )  # fmt: skip
+                image_id += 1
+            if keep_plot_batch and self.plot_batch is None:
+                self.plot_batch = {
+                    "img": batch["img"][:PLOT_IMAGES],
+                    "pred": [d.cpu() for d in dets[:PLOT_IMAGES]],
+                    "targets": targets[targets[:, 0] < PLOT_IMAGES],
+                }
+            n_images += len(dets)
+        model.train(was_training)
+        out = dict(self.metrics.compute())
+        out["fitness"] = fitness(out)
+        out["n_images"] = n_images
+        out["speed_ms"] = (times / max(n_images, 1) * 1000).round(2).tolist()
+        return out
+
+
+def _model_from(model_or_weights: nn.Module | str | Path, device: torch.device):
+    from fruitnet.models.checkpoint import load_checkpoint, model_from_checkpoint
+
+    if isinstance(model_or_weights, nn.Module):
+        return model_or_weights, None
+    ckpt = load_checkpoint(model_or_weights)
+    return model_from_checkpoint(ckpt).fuse().to(device), ckpt
+
+
+def validate(
+    model_or_weights: nn.Module | str | Path,
+    data: str | Path | None = None,
+    imgsz: int | None = None,
+    batch: int = 16,
+    conf: float | None = None,
+    iou: float | None = None,
+    max_det: int | None = None,
+    device: str = "cpu",
+    workers: int = 0,
+    split: str = "val",
+) -> dict[str, Any]:
+    """Validate a model or a checkpoint on a data YAML's split.
+
+    Args:
+        model_or_weights: A :class:`~fruitnet.models.model.DetectionModel` or a fruitnet checkpoint.
+        data: Data YAML; default: the one the checkpoint was trained on, else the embedded
+            synthetic dataset.
+        imgsz: Network input size; default: the checkpoint's training size, else 640.
+        batch: Images per batch.
+        conf: Confidence floor (default ``train.val_conf`` of ``configs/defaults.yaml``).
+        iou: NMS IoU threshold (default ``train.val_iou``).
+        max_det: Detections kept per image (default ``train.max_det``).
+        device: ``cpu``, ``cuda`` or an index such as ``0``.
+        workers: Loader workers.
+        split: ``val`` or ``test``.
+
+    Returns:
+        The metrics dict (COCO-style ``map50_95``/``map50``, per class, Ultralytics-style
+        ``ul_*``, ``fitness``, ``speed_ms``).
+
+    Raises:
+        CheckpointError: The weights are not a fruitnet checkpoint.
+        DataConfigError: The data YAML or a folder it names is missing.
+    """
+    dev = resolve_device(device)
+    model, ckpt = _model_from(model_or_weights, dev)
+    train_cfg = (ckpt or {}).get("train_cfg") or {}
+    data = resolve_data(data if data is not None else train_cfg.get("data"))
+    if imgsz is None:
+        imgsz = int((ckpt or {}).get("imgsz") or train_cfg.get("train", {}).get("imgsz") or 640)
+    cfg = load_data_config(data)
+    stride = int(model.stride.max())
+    dataset = build_dataset(cfg, split, imgsz=imgsz, training=False, stride=stride)
+    loader = build_dataloader(dataset, batch_size=batch, workers=workers, shuffle=False)
+    names = model.names if len(model.names) == cfg.nc else cfg.names
+    validator = Validator(loader, names, dev, conf, iou, max_det)
+    return validator.run(model.to(dev))

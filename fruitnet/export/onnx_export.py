@@ -1,0 +1,211 @@
+"""ONNX export of fruitnet detectors (REFERENCE §7).
+
+The exported graph is the fused (Conv+BN folded) model in eval mode, traced with the TorchScript
+exporter (``torch.onnx.export(..., dynamo=False)``):
+
+* input ``images`` ``[B, 3, H, W]``, float32 in ``[0, 1]`` (RGB, letterboxed);
+* output ``output0``: the head's decoded predictions (``[B, 4 + nc, A]`` for anchor-free heads,
+  ``[B, A, 5 + nc]`` for the YOLOv5 anchor head), or with ``nms=True`` the final detections
+  ``[B, max_det, 6]`` = ``x1, y1, x2, y2, score, class`` (:mod:`fruitnet.export.nms_graph`);
+* ``dynamic=True`` makes batch, height and width dynamic (``H``, ``W`` multiples of the stride);
+* ``metadata_props``: ``names`` (JSON), ``stride``, ``strides``, ``imgsz`` (JSON ``[h, w]``),
+  ``task``, ``output_format``, ``head_output_format``, ``nms`` (+ ``conf``, ``iou``, ``max_det``),
+  ``dynamic``, ``batch``, ``half``, ``int8``, ``fruitnet_version``, ``source``.
+
+``onnx.checker`` validates every file written. FP16 conversion and INT8 static quantisation of
+the exported float32 graph live in :mod:`fruitnet.export.quantize`.
+
+Example:
+    >>> from fruitnet.export.onnx_export import export
+    >>> path = export("yolov8n.yaml", out="/tmp/yolov8n.onnx", imgsz=320)  # doctest: +SKIP
+"""
+
+from __future__ import annotations
+
+import os
+import warnings
+from pathlib import Path
+from typing import Any
+
+import onnx
+import torch
+import torch.nn as nn
+
+from fruitnet.config import fill_defaults
+from fruitnet.errors import ExportError
+from fruitnet.export.metadata import build_metadata, write_metadata
+from fruitnet.export.nms_graph import NMS_OUTPUT_FORMAT, NMSWrapper
+from fruitnet.heads.base import Head
+from fruitnet.models.checkpoint import is_model_config, load_model
+from fruitnet.models.model import DetectionModel
+
+DEFAULT_OPSET = 17
+INPUT_NAME = "images"
+OUTPUT_NAME = "output0"
+
+
+
+def _imgsz_pair(imgsz: int | tuple[int, int] | list[int], stride: int) -> tuple[int, int]:
+    h, w = (imgsz, imgsz) if isinstance(imgsz, int) else (int(imgsz[0]), int(imgsz[-1]))
+    if h % stride or w % stride or h <= 0 or w <= 0:
+        raise ExportError(f"imgsz {h}x{w} must be positive multiples of the model stride {stride}")
+    return h, w
+
+
+def prepare_for_export(model: nn.Module) -> nn.Module:
+    """``model`` float32, eval, no gradients, fused in place (a :class:`DetectionModel`), and
+    its head's export hook applied (:meth:`fruitnet.heads.base.Head.prepare_export`)."""
+    model = model.float().eval()
+    if isinstance(model, DetectionModel):
+        model.fuse()
+    for module in model.modules():
+        if isinstance(module, Head):
+            module.prepare_export()
+    for p in model.parameters():
+        p.requires_grad_(False)
+    return model
+
+
+def export_onnx(
+    model: nn.Module,
+    out: str | Path,
+    *,
+    imgsz: int | tuple[int, int] = 640,
+    batch: int = 1,
+    dynamic: bool = False,
+    nms: bool = False,
+    opset: int = DEFAULT_OPSET,
+    conf: float | None = None,
+    iou: float | None = None,
+    max_det: int | None = None,
+    source: str = "",
+) -> Path:
+    """Export a detection model to ONNX, check it and write its metadata.
+
+    Args:
+        model: A :class:`~fruitnet.models.model.DetectionModel` (fused in place).
+        out: Output ``.onnx`` path.
+        imgsz: Input size ``H`` (= ``W``) or ``(H, W)`` used for tracing and stored in metadata.
+        batch: Batch size traced (static unless ``dynamic``).
+        dynamic: Dynamic batch/height/width axes.
+        nms: Append in-graph NMS (output ``[B, max_det, 6]``).
+        opset: ONNX opset (17–18 recommended).
+        conf: NMS score threshold (``nms`` only; default ``predict.conf`` of the defaults).
+        iou: NMS IoU threshold (``nms`` only; default ``predict.iou``).
+        max_det: Detections per image (``nms`` only; default ``predict.max_det``).
+        source: Where the weights came from (stored in metadata).
+
+    Returns:
+        The written path.
+    """
+    conf, iou, max_det = fill_defaults("predict", conf=conf, iou=iou, max_det=max_det)
+    stride = int(max(model.stride.tolist()))
+    h, w = _imgsz_pair(imgsz, stride)
+    out = Path(out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    model = prepare_for_export(model)
+    graph: nn.Module = NMSWrapper(model, conf, iou, max_det) if nms else model
+    # A dynamic graph does not depend on the traced size: trace small (much faster on CPU).
+    trace_hw = (2 * stride, 2 * stride) if dynamic else (h, w)
+    dummy = torch.zeros(batch, 3, *trace_hw)
+    dynamic_axes = None
+    if dynamic:
+        dynamic_axes = {INPUT_NAME: {0: "batch", 2: "height", 3: "width"}}
+        output_axes = {0: "batch"} if nms else {0: "batch", model.head.anchor_axis: "anchors"}
+        dynamic_axes[OUTPUT_NAME] = output_axes
+    # Written under a temporary name and renamed once checked: a failed export never leaves a
+    # half-written model where a robot would load it.
+    tmp = out.with_name(f".{out.name}.tmp")
+    extra: dict[str, Any] = {"batch": batch, "dynamic": dynamic, "half": False, "int8": False,
+                             "nms": nms, "opset": opset, "source": source}  # fmt: skip
+    if nms:
+        extra.update(output_format=NMS_OUTPUT_FORMAT, conf=conf, iou=iou, max_det=max_det)
+    try:
+        with torch.no_grad(), warnings.catch_warnings():
+            warnings.simplefilter("ignore")  # tracer warnings about shape-derived Python values
+            torch.onnx.export(graph, dummy, str(tmp), input_names=[INPUT_NAME],
+                              output_names=[OUTPUT_NAME], opset_version=opset,
+                              dynamic_axes=dynamic_axes, do_constant_folding=True,
+                              dynamo=False)  # fmt: skip
+        write_metadata(tmp, build_metadata(model, (h, w), **extra))
+        onnx.checker.check_model(str(tmp))
+    except BaseException as err:
+        tmp.unlink(missing_ok=True)
+        if isinstance(err, onnx.checker.ValidationError):
+            raise ExportError(f"{out}: exported model fails onnx.checker: {err}") from None
+        raise
+    os.replace(tmp, out)
+    return out
+
+
+def default_output(source: str | Path, suffix: str = "") -> Path:
+    """``W.onnx`` next to the weights (same stem); for a config, ``<stem>.onnx`` in the cwd."""
+    path = Path(source)
+    stem = path.stem + suffix
+    return Path(stem + ".onnx") if is_model_config(source) else path.with_name(stem + ".onnx")
+
+
+def export(
+    source: str | Path,
+    *,
+    out: str | Path | None = None,
+    imgsz: int | tuple[int, int] | None = None,
+    batch: int = 1,
+    dynamic: bool = False,
+    nms: bool = False,
+    half: bool = False,
+    int8: bool = False,
+    calib: str | Path | None = None,
+    calib_images: int = 64,
+    opset: int = DEFAULT_OPSET,
+    conf: float | None = None,
+    iou: float | None = None,
+    max_det: int | None = None,
+    nc: int | None = None,
+) -> Path:
+    """Export weights (or a model config, random init) to ONNX; see :func:`export_onnx`.
+
+    With ``half`` or ``int8`` the float32 graph is exported first (``<stem>.fp32.onnx`` beside
+    the output) and converted (:func:`fruitnet.export.quantize.convert_fp16`) or statically
+    quantised from the images in ``calib`` (:func:`fruitnet.export.quantize.quantize_int8`).
+
+    Args:
+        source: Checkpoint path or model YAML.
+        out: Output path (default :func:`default_output`).
+        imgsz: Input size (default: the checkpoint's training size, else 640).
+        batch: Traced batch size.
+        dynamic: Dynamic batch/height/width.
+        nms: In-graph NMS.
+        half: Float16 weights and compute (input/output stay float32; decode in float32).
+        int8: INT8 static quantisation (needs ``calib``).
+        calib: Folder of calibration images (searched recursively).
+        calib_images: Number of calibration images used.
+        opset: ONNX opset.
+        conf: NMS score threshold.
+        iou: NMS IoU threshold.
+        max_det: Detections per image with NMS.
+        nc: Classes for a config source.
+
+    Returns:
+        Path of the written ``.onnx``.
+    """
+    if int8 and half:
+        raise ExportError("choose one of --half and --int8")
+    if int8 and not calib:
+        raise ExportError("--int8 needs --calib DIR (a folder of calibration images)")
+    loaded = load_model(source, nc=nc)
+    size = imgsz or loaded.imgsz or 640
+    suffix = "_int8" if int8 else ("_fp16" if half else "")
+    out = Path(out) if out else default_output(source, suffix)
+    fp32 = out.with_name(out.stem + ".fp32.onnx") if (int8 or half) else out
+    export_onnx(
+        loaded.model, fp32, imgsz=size, batch=batch, dynamic=dynamic, nms=nms, opset=opset,
+        conf=conf, iou=iou, max_det=max_det, source=str(source),
+    )  # fmt: skip
+    if not (int8 or half):
+        return out
+    from fruitnet.export.quantize import convert_fp16, quantize_int8
+
+    if half:
+        return convert_fp16(fp32, out)
+    return quantize_int8(fp32, out, calib, n_images=calib_images)

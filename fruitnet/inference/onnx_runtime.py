@@ -1,0 +1,162 @@
+"""OnnxDetector: run an exported fruitnet model with ONNX Runtime, exactly like the torch predictor.
+
+:class:`OnnxDetector` is a :class:`~fruitnet.inference.predictor.Predictor` whose model is an ONNX
+Runtime session: image reading (paths, BGR or RGB arrays), the letterbox
+(:func:`fruitnet.data.letterbox.letterbox`), NMS and ``scale_boxes``
+(:mod:`fruitnet.ops.nms`) are the predictor's own code. What the model needs (class
+names, input size, head output layout, whether NMS is in the graph) is read from the ONNX
+metadata written by :func:`fruitnet.export.onnx_export.export_onnx`.
+
+Models with in-graph NMS output ``[B, max_det, 6]`` and use the ``conf``/``iou`` they were
+exported with; ``conf`` given here only filters their rows further.
+"""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+import torch.nn as nn
+
+from fruitnet.config import fill_defaults
+from fruitnet.export.metadata import parse_metadata
+from fruitnet.heads.base import Head
+from fruitnet.heads.detect import Detect
+from fruitnet.inference.predictor import ImageInput, Predictor
+from fruitnet.structures.detections import Detections
+
+
+def session_options(threads: int | None = None, spinning: bool = True) -> Any:
+    """ORT session options: full graph optimisation, ``threads`` intra-op threads (None: ORT's).
+
+    ``spinning=False`` stops idle worker threads from busy-waiting after a run: needed when
+    several sessions alternate (a benchmark), or the previous session's spinning threads steal
+    the cores of the next.
+    """
+    import onnxruntime as ort
+
+    options = ort.SessionOptions()
+    options.graph_optimization_level = ort.GraphOptimizationLevel.ORT_ENABLE_ALL
+    if threads:
+        options.intra_op_num_threads = int(threads)
+        options.inter_op_num_threads = 1
+    if not spinning:
+        options.add_session_config_entry("session.intra_op.allow_spinning", "0")
+    return options
+
+
+class OrtModule(nn.Module):
+    """An ONNX Runtime session behind the ``nn.Module`` call the predictor and validator use.
+
+    ``forward(x)`` takes the float ``[B, 3, H, W]`` batch and returns ``output0`` as a tensor.
+    ``names``, ``stride`` and ``head`` come from the metadata: ``head`` is the head class that
+    reads the graph's decoded output (:meth:`fruitnet.heads.base.Head.for_output_format`), or
+    ``None`` for a graph that ends in NMS. So the predictor and
+    :class:`~fruitnet.evaluation.validator.Validator` run an exported model unchanged.
+    """
+
+    def __init__(self, session: Any, metadata: dict[str, Any]) -> None:
+        super().__init__()
+        self.session = session
+        self.names = dict(metadata["names"])
+        layout = str(metadata.get("head_output_format", Detect.output_format))
+        self.head = None if metadata["nms"] else Head.for_output_format(layout)
+        self.register_buffer(
+            "stride", torch.tensor(metadata.get("strides", [8, 16, 32]), dtype=torch.float32)
+        )
+        self._probe = nn.Parameter(torch.zeros(1), requires_grad=False)  # validator reads a param
+        model_input = session.get_inputs()[0]
+        self.input_name = model_input.name
+        self.input_dtype = np.float16 if "float16" in model_input.type else np.float32
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        blob = x.detach().cpu().numpy().astype(self.input_dtype, copy=False)
+        out = self.session.run(None, {self.input_name: np.ascontiguousarray(blob)})[0]
+        return torch.from_numpy(np.asarray(out, dtype=np.float32))
+
+
+class OnnxDetector(Predictor):
+    """An exported detector behind the torch predictor's ``predict(image) -> Detections``.
+
+    Args:
+        path: The ``.onnx`` file (written by ``tools/export.py``).
+        providers: ONNX Runtime execution providers (default: CPU).
+        conf: Minimum score of a detection.
+        iou: NMS IoU threshold (models without in-graph NMS).
+        max_det: Detections kept per image.
+        threads: Intra-op threads (default: ONNX Runtime's choice, all cores).
+
+    Attributes:
+        names: Class id → name from the metadata.
+        input_hw: Network input ``(H, W)`` the image is letterboxed to.
+        has_nms: True if the graph ends in NMS.
+        metadata: All decoded metadata.
+
+    Example:
+        >>> det = OnnxDetector("best.onnx", conf=0.3)  # doctest: +SKIP
+        >>> det.predict("orchard.jpg").to_records()[:1]  # doctest: +SKIP
+        [{'box': [...], 'score': 0.91, 'class_id': 0, 'class_name': 'apple'}]
+    """
+
+    def __init__(
+        self,
+        path: str | os.PathLike,
+        providers: list[str] | None = None,
+        conf: float | None = None,
+        iou: float | None = None,
+        max_det: int | None = None,
+        threads: int | None = None,
+    ) -> None:
+        import onnxruntime as ort
+
+        self.path = Path(path)
+        if not self.path.is_file():
+            raise FileNotFoundError(f"{self.path}: ONNX model not found")
+        session = ort.InferenceSession(
+            str(self.path),
+            sess_options=session_options(threads),
+            providers=providers or ["CPUExecutionProvider"],
+        )
+        self.metadata = parse_metadata(dict(session.get_modelmeta().custom_metadata_map), str(path))
+        self.model = OrtModule(session, self.metadata)
+        self.device = torch.device("cpu")
+        self.names = dict(self.metadata["names"])
+        h, w = self.metadata["imgsz"][0], self.metadata["imgsz"][-1]
+        self._input_hw = (int(h), int(w))
+        self.imgsz = max(self._input_hw)
+        self.has_nms = bool(self.metadata["nms"])
+        self.head = self.model.head
+        self.conf, self.iou, self.max_det = fill_defaults(
+            "predict", conf=conf, iou=iou, max_det=max_det
+        )
+
+    @property
+    def input_hw(self) -> tuple[int, int]:
+        """The exported input ``(H, W)`` (may be non-square)."""
+        return self._input_hw
+
+    @property
+    def session(self) -> Any:
+        """The ONNX Runtime ``InferenceSession``."""
+        return self.model.session
+
+    def predict_batch(self, images: Sequence[ImageInput], bgr: bool = True) -> list[Detections]:
+        """Detect objects in several images; see :meth:`Predictor.predict_batch`."""
+        if not self.has_nms:
+            return super().predict_batch(images, bgr=bgr)
+        rgb = [self._to_rgb(im, bgr) for im in images]
+        if not rgb:
+            return []
+        x, ratio_pads = self.preprocess(rgb)
+        dets = [det[det[:, 4] > self.conf][: self.max_det] for det in self.model(x)]
+        return self.to_detections(rgb, dets, ratio_pads)
+
+    def __repr__(self) -> str:
+        kind = "NMS in graph" if self.has_nms else self.head.output_format
+        return (
+            f"OnnxDetector({self.path.name}, imgsz={self.input_hw}, nc={len(self.names)}, {kind})"
+        )

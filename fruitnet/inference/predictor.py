@@ -1,0 +1,174 @@
+"""Inference on images: load a checkpoint, letterbox, detect, map boxes back to original pixels.
+
+Example:
+    >>> import fruitnet
+    >>> predictor = fruitnet.load("runs/train/exp/weights/best.pt")  # doctest: +SKIP
+    >>> det = predictor.predict("orchard.jpg")  # doctest: +SKIP
+    >>> det.boxes, det.scores, [predictor.names[c] for c in det.classes]  # doctest: +SKIP
+"""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Sequence
+from typing import Union
+
+import numpy as np
+import torch
+import torch.nn as nn
+
+from fruitnet.config import fill_defaults
+from fruitnet.data.images import read_image
+from fruitnet.data.letterbox import letterbox, scale_boxes
+from fruitnet.device import resolve_device
+from fruitnet.errors import ImageError, PredictError
+from fruitnet.ops.nms import non_max_suppression
+from fruitnet.structures.detections import Detections
+
+ImageInput = Union[str, os.PathLike, np.ndarray]  # noqa: UP007 (a runtime alias)
+
+
+
+class Predictor:
+    """A loaded detector with its pre- and post-processing.
+
+    Args:
+        model: A :class:`~fruitnet.models.model.DetectionModel` (put in eval mode and fused here).
+        imgsz: Square network input size (the letterbox target).
+        device: Where to run.
+        conf: Minimum score of kept detections.
+        iou: NMS IoU threshold.
+        max_det: Detections kept per image.
+
+    Attributes:
+        names: Class id → name.
+    """
+
+    def __init__(
+        self,
+        model: nn.Module,
+        imgsz: int = 640,
+        device: str | torch.device = "cpu",
+        conf: float | None = None,
+        iou: float | None = None,
+        max_det: int | None = None,
+    ) -> None:
+        self.device = resolve_device(device)
+        self.model = model.eval().to(self.device)
+        self.names = dict(model.names)
+        stride = int(model.stride.max())
+        self.imgsz = int(np.ceil(imgsz / stride) * stride)
+        self.conf, self.iou, self.max_det = fill_defaults(
+            "predict", conf=conf, iou=iou, max_det=max_det
+        )
+        self.head = model.head
+
+    def _to_rgb(self, image: ImageInput, bgr: bool) -> np.ndarray:
+        if isinstance(image, (str, os.PathLike)):
+            try:
+                return read_image(image, rgb=True)
+            except ImageError as err:
+                raise PredictError(str(err)) from None
+        if not isinstance(image, np.ndarray):
+            raise PredictError(
+                f"expected an image path or a numpy array, got {type(image).__name__}"
+            )
+        if image.ndim == 2:
+            image = np.repeat(image[:, :, None], 3, axis=2)
+        if image.ndim != 3 or image.shape[2] not in (3, 4) or min(image.shape[:2]) < 1:
+            raise PredictError(f"expected an HxWx3 image array, got shape {image.shape}")
+        if image.dtype != np.uint8:
+            raise PredictError(f"expected a uint8 image array, got {image.dtype}")
+        image = image[:, :, :3]
+        return image[:, :, ::-1] if bgr else image
+
+    @property
+    def input_hw(self) -> tuple[int, int]:
+        """Network input ``(H, W)`` the images are letterboxed to (``imgsz²``)."""
+        return (self.imgsz, self.imgsz)
+
+    def preprocess(self, images: Sequence[np.ndarray]) -> tuple[torch.Tensor, list[tuple]]:
+        """Letterbox RGB images to :attr:`input_hw`: float batch ``[B, 3, H, W]`` and ratio_pads."""
+        batch, ratio_pads = [], []
+        for img in images:
+            boxed, _, _, ratio_pad = letterbox(np.ascontiguousarray(img), self.input_hw)
+            batch.append(torch.from_numpy(np.ascontiguousarray(boxed.transpose(2, 0, 1))))
+            ratio_pads.append(ratio_pad)
+        x = torch.stack(batch).to(self.device).float().div_(255)
+        return x, ratio_pads
+
+    @torch.inference_mode()
+    def predict_batch(self, images: Sequence[ImageInput], bgr: bool = True) -> list[Detections]:
+        """Detect objects in several images (one forward pass).
+
+        Args:
+            images: Paths or uint8 ``HxWx3`` arrays (any sizes).
+            bgr: Channel order of array inputs: ``True`` (default) for BGR as OpenCV's
+                ``cv2.imread`` returns, ``False`` for RGB (PIL, matplotlib). Paths are always read
+                correctly.
+
+        Returns:
+            One :class:`~fruitnet.structures.detections.Detections` per image, boxes ``x1, y1, x2, y2``
+            in that image's original pixels.
+        """
+        rgb = [self._to_rgb(im, bgr) for im in images]
+        if not rgb:
+            return []
+        x, ratio_pads = self.preprocess(rgb)
+        pred = self.model(x)
+        dets = self.postprocess(pred)
+        return self.to_detections(rgb, dets, ratio_pads)
+
+    def postprocess(self, pred: torch.Tensor) -> list[torch.Tensor]:
+        """Decoded predictions → per image ``[n, 6]`` (box, score, class) after NMS."""
+        boxes, scores = self.head.split_decoded(pred.float())
+        return non_max_suppression(boxes, scores, self.conf, self.iou, self.max_det)
+
+    def to_detections(
+        self, images: Sequence[np.ndarray], dets: Sequence[torch.Tensor], ratio_pads: list[tuple]
+    ) -> list[Detections]:
+        """Network-space ``[N, 6]`` rows (box, score, class) → per-image :class:`Detections` in
+        each original image's pixels."""
+        out = []
+        for img, det, rp in zip(images, dets, ratio_pads):
+            det = det.cpu()
+            boxes = scale_boxes(det[:, :4], img.shape[:2], ratio_pad=rp)
+            classes = det[:, 5].numpy().astype(np.int64)
+            out.append(Detections(boxes.numpy(), det[:, 4].numpy(), classes, dict(self.names),
+                                  image_shape=tuple(img.shape[:2])))  # fmt: skip
+        return out
+
+    def predict(self, image: ImageInput, bgr: bool = True) -> Detections:
+        """Detect objects in one image (path, or uint8 array: BGR by default, see ``bgr``)."""
+        return self.predict_batch([image], bgr=bgr)[0]
+
+    __call__ = predict
+
+
+def load(
+    weights: str | os.PathLike,
+    device: str = "cpu",
+    conf: float | None = None,
+    iou: float | None = None,
+    imgsz: int | None = None,
+    max_det: int | None = None,
+) -> Predictor:
+    """Load a fruitnet checkpoint (EMA weights, fused) as a :class:`Predictor`.
+
+    Args:
+        weights: A ``.pt`` written by fruitnet's trainer.
+        device: ``cpu``, ``cuda``, ``0``, ...
+        conf: Minimum score.
+        iou: NMS IoU threshold.
+        imgsz: Network input size; default: the size it was trained at.
+        max_det: Detections kept per image.
+
+    Raises:
+        CheckpointError: The file is not a fruitnet checkpoint.
+    """
+    from fruitnet.models.checkpoint import load_checkpoint, model_from_checkpoint
+
+    ckpt = load_checkpoint(weights)
+    model = model_from_checkpoint(ckpt).fuse()
+    size = imgsz or int(ckpt.get("imgsz") or 640)
+    return Predictor(model, size, device, conf, iou, max_det)

@@ -1,0 +1,307 @@
+"""The builder: the only place where rows of an Ultralytics layer-list YAML become modules.
+
+A model YAML holds ``nc``, ``scales: {n: [depth, width, max_channels]}`` (or the original
+YOLOv5 ``depth_multiple`` / ``width_multiple``), and ``backbone`` + ``head`` lists of rows
+``[from, repeats, module, args]``. ``args`` is a list (positional, in the order the field writes)
+or a mapping of keyword arguments. How a row's channels are inferred is decided by the
+registry metadata of its module (:mod:`fruitnet.registry`), never by the builder knowing the class.
+
+Rules (REFERENCE §2): output channels of channel-scaled blocks are
+``ceil(min(c, max_channels) * width / 8) * 8``; repeats are ``max(round(n * depth), 1)`` when
+``n > 1``; repeat-aware blocks receive ``n`` as their third argument, other modules are stacked.
+Strings in ``args`` that name a top-level key (``nc``, ``anchors``) take its value; ``"None"`` is
+``None``. Nothing is evaluated.
+"""
+
+from __future__ import annotations
+
+import difflib
+import inspect
+import math
+import re
+from collections.abc import Mapping, Sequence
+from pathlib import Path
+from typing import Any
+
+import torch.nn as nn
+
+from fruitnet import attention, backbones, heads, necks, registry  # noqa: F401  (registers them)
+from fruitnet.config import load_yaml, resolve_config
+from fruitnet.errors import ModelConfigError
+from fruitnet.models.model import DetectionModel
+
+ACTIVATIONS = {
+    "SiLU": nn.SiLU,
+    "ReLU": nn.ReLU,
+    "ReLU6": nn.ReLU6,
+    "LeakyReLU": lambda: nn.LeakyReLU(0.1),
+    "Hardswish": nn.Hardswish,
+    "GELU": nn.GELU,
+    "Mish": nn.Mish,
+}
+
+
+
+def make_divisible(value: float, divisor: int = 8) -> int:
+    """Smallest multiple of ``divisor`` that is ``>= value``."""
+    return int(math.ceil(value / divisor) * divisor)
+
+
+def scale_repeats(n: int, depth: float) -> int:
+    """``max(round(n * depth), 1)`` for ``n > 1`` (Python round, half to even), else ``n``."""
+    return max(round(n * depth), 1) if n > 1 else n
+
+
+def load_model_yaml(
+    cfg: str | Path | Mapping[str, Any], base_dir: str | Path | None = None
+) -> tuple[dict[str, Any], str, str | None]:
+    """Load a model config (:func:`fruitnet.config.resolve_config` finds the file).
+
+    Args:
+        cfg: A path, a name in ``configs/models/`` (``yolov8n.yaml``: the scale in the name), or
+            an already-loaded mapping.
+        base_dir: The folder of the config file that names ``cfg`` (see ``resolve_config``).
+
+    Returns:
+        ``(mapping, source name for messages, scale from the file name or None)``.
+    """
+    if isinstance(cfg, Mapping):
+        return dict(cfg), str(cfg.get("yaml_file", "<dict>")), None
+    path, name_scale = resolve_config(cfg, "models", base_dir)
+    data = load_yaml(path)
+    data["yaml_file"] = str(path)
+    return data, str(path), name_scale
+
+
+def _resolve_arg(value: Any, top: Mapping[str, Any]) -> Any:
+    if isinstance(value, str):
+        if value == "None":
+            return None
+        if value in top and value not in ("backbone", "head", "scales"):
+            return top[value]
+    if isinstance(value, list):
+        return [_resolve_arg(v, top) for v in value]
+    return value
+
+
+def _describe_signature(cls: type) -> str:
+    params = list(inspect.signature(cls.__init__).parameters.values())[1:]
+    return ", ".join(p.name for p in params if p.kind not in (p.VAR_POSITIONAL, p.VAR_KEYWORD))
+
+
+class _RowBuilder:
+    """Turns one validated row into a module, with errors that name file, layer and module."""
+
+    def __init__(self, source: str, scale: str | None, width: float, max_ch: float) -> None:
+        self.source, self.scale, self.width, self.max_ch = source, scale, width, max_ch
+        self.context: dict[str, Any] = {}
+
+    def error(self, index: int, module: str, message: str) -> ModelConfigError:
+        return ModelConfigError(f"{self.source}: layer {index} ({module}): {message}")
+
+    def build(
+        self, index: int, spec: registry.ModuleSpec, f: int | list[int], n: int, args: Any, chs
+    ) -> tuple[nn.Module, int, str]:
+        name = spec.name
+        positional = list(args) if isinstance(args, list) else []
+        keywords = dict(args) if isinstance(args, Mapping) else {}
+        c_in = [chs(x) for x in f] if isinstance(f, list) else chs(f)
+        role = spec.role
+        if role in ("block", "attention") and isinstance(c_in, list):
+            raise self.error(index, name, f"takes one input, got 'from' {f}")
+        if role == "block":
+            if positional:
+                c_out = positional.pop(0)
+            elif "out_channels" in keywords:
+                c_out = keywords.pop("out_channels")
+            else:
+                raise self.error(index, name, "first argument must be the output channel count")
+            if not isinstance(c_out, int) or c_out <= 0:
+                raise self.error(
+                    index, name, f"output channels must be a positive int, got {c_out!r}"
+                )
+            c_out = make_divisible(min(c_out, self.max_ch) * self.width, 8)
+            positional = [c_in, c_out, *([n] if spec.repeat_aware else []), *positional]
+        elif role == "attention":
+            positional, c_out = [c_in, *positional], c_in
+        elif role == "concat":
+            c_out = sum(c_in) if isinstance(c_in, list) else c_in
+        elif role == "head":
+            keywords["in_channels"] = c_in if isinstance(c_in, list) else [c_in]
+            c_out = 0
+        else:
+            c_out = c_in
+        module = self._instantiate(index, spec, positional, keywords, n)
+        self.context.update(spec.context)
+        return module, c_out, repr(positional)
+
+    def _instantiate(
+        self, index: int, spec: registry.ModuleSpec, args: list, kwargs: dict, n: int
+    ) -> nn.Module:
+        signature = inspect.signature(spec.cls)
+        try:
+            bound = signature.bind(*args, **kwargs)
+        except TypeError as err:
+            raise self._argument_error(index, spec, signature, args, kwargs, err) from None
+        for key, value in spec.scale_kwargs.get(self.scale, {}).items():
+            bound.arguments[key] = value  # forced at this scale, as Ultralytics does
+        for key in spec.context_kwargs:
+            if key in self.context and key not in bound.arguments:
+                bound.arguments[key] = self.context[key]  # an explicit YAML value wins
+        try:
+            if n > 1 and not spec.repeat_aware:
+                return nn.Sequential(*(spec.cls(*bound.args, **bound.kwargs) for _ in range(n)))
+            return spec.cls(*bound.args, **bound.kwargs)
+        except (TypeError, ValueError) as err:
+            raise self.error(
+                index, spec.name, f"{err} (arguments {list(bound.arguments)})"
+            ) from None
+
+    def _argument_error(self, index, spec, signature, args, kwargs, err) -> ModelConfigError:
+        accepted = [p for p in signature.parameters if p not in ("self", "args", "kwargs")]
+        unknown = [k for k in kwargs if k not in signature.parameters]
+        if unknown:
+            hints = []
+            for key in unknown:
+                close = difflib.get_close_matches(key, accepted, n=3, cutoff=0.5)
+                hints.append(f"{key!r}" + (f" (did you mean {', '.join(close)}?)" if close else ""))
+            message = f"unknown argument {', '.join(hints)}"
+        else:
+            message = f"{err}"
+        return self.error(
+            index, spec.name, f"{message}; {spec.name} takes ({_describe_signature(spec.cls)})"
+        )
+
+
+def _check_row(source: str, index: int, row: Any) -> tuple:
+    where = f"{source}: layer {index}"
+    if not isinstance(row, (list, tuple)) or len(row) not in (3, 4):
+        raise ModelConfigError(f"{where}: expected [from, repeats, module, args], got {row!r}")
+    f, n, module = row[0], row[1], row[2]
+    args = row[3] if len(row) == 4 else []
+    if args is None:
+        args = []
+    froms = f if isinstance(f, list) else [f]
+    if not froms or not all(isinstance(x, int) and not isinstance(x, bool) for x in froms):
+        raise ModelConfigError(f"{where}: 'from' must be an int or a list of ints, got {f!r}")
+    for x in froms:
+        absolute = index + x if x < 0 else x
+        if not (0 <= absolute < index or (index == 0 and x == -1)):
+            raise ModelConfigError(
+                f"{where}: 'from' index {x} is out of range (layer {index} can take -1 or "
+                f"earlier layers 0..{index - 1})"
+            )
+    if not isinstance(n, int) or isinstance(n, bool) or n < 1:
+        raise ModelConfigError(f"{where}: repeats must be a positive int, got {n!r}")
+    if not isinstance(module, str):
+        raise ModelConfigError(f"{where}: module name must be a string, got {module!r}")
+    if not isinstance(args, (list, Mapping)):
+        raise ModelConfigError(f"{where}: args must be a list or a mapping, got {args!r}")
+    return f, n, module, args
+
+
+def _select_scale(data: Mapping[str, Any], source: str, scale: str | None) -> tuple:
+    scales = data.get("scales")
+    if scales:
+        if not isinstance(scales, Mapping):
+            raise ModelConfigError(f"{source}: 'scales' must map a scale name to [d, w, max_ch]")
+        scale = scale or data.get("scale") or next(iter(scales))
+        if scale not in scales:
+            raise ModelConfigError(
+                f"{source}: unknown scale {scale!r}; available: {', '.join(map(str, scales))}"
+            )
+        depth, width, max_ch = scales[scale]
+        return scale, float(depth), float(width), float(max_ch)
+    depth = float(data.get("depth_multiple", 1.0))
+    width = float(data.get("width_multiple", 1.0))
+    return scale, depth, width, math.inf
+
+
+def _apply_activation(model: nn.Module, spec: Any, source: str) -> None:
+    """Replace the SiLU inside every Conv by the activation a YAML's ``activation:`` names."""
+    name = re.sub(r"^(torch\.)?nn\.|\(\)$", "", str(spec)).strip()
+    if name not in ACTIVATIONS:
+        raise ModelConfigError(
+            f"{source}: activation {spec!r} is not supported; use one of {', '.join(ACTIVATIONS)}"
+        )
+    from fruitnet.backbones.conv import Conv
+
+    for module in model.modules():
+        if isinstance(module, Conv) and isinstance(module.act, nn.SiLU):
+            module.act = ACTIVATIONS[name]()
+
+
+def build_model(
+    cfg: str | Path | Mapping[str, Any],
+    nc: int | None = None,
+    scale: str | None = None,
+    *,
+    names: Sequence[str] | Mapping[int, str] | None = None,
+    in_channels: int = 3,
+    verbose: bool = False,
+) -> DetectionModel:
+    """Build a detector from a model YAML path, a config name or an already-loaded mapping.
+
+    Args:
+        cfg: ``configs/models/yolov8.yaml``, a name such as ``yolov8n.yaml`` (the scale is read
+            from the name), or a mapping in the same format.
+        nc: Number of classes; overrides the YAML's ``nc``.
+        scale: Scale key of ``scales`` (``n``, ``s``, ...); overrides name and YAML.
+        names: Class names (list or id → name mapping); defaults to the YAML's or ``"0".."nc-1"``.
+        in_channels: Image channels.
+        verbose: Print the per-layer table.
+
+    Returns:
+        A :class:`~fruitnet.models.model.DetectionModel` with ``stride``, ``names`` and ``yaml`` set.
+
+    Raises:
+        ModelConfigError: For unknown modules/arguments, bad rows or ``from`` indices.
+    """
+    data, source, name_scale = load_model_yaml(cfg)
+    for key in ("backbone", "head"):
+        if not isinstance(data.get(key, []), list):
+            raise ModelConfigError(f"{source}: '{key}' must be a list of rows")
+    rows = list(data.get("backbone") or []) + list(data.get("head") or [])
+    if not rows:
+        raise ModelConfigError(f"{source}: no layers; expected 'backbone' and 'head' lists")
+    if nc is not None:
+        data["nc"] = int(nc)
+    data.setdefault("nc", 80)
+    data["ch"] = in_channels
+    # An explicit scale wins, then the YAML's own ``scale:``, then the one in the file name.
+    scale, depth, width, max_ch = _select_scale(data, source, scale or data.get("scale") or name_scale)
+    data["scale"] = scale
+    top = {k: v for k, v in data.items()}
+    builder = _RowBuilder(source, scale, width, max_ch)
+    out_channels: list[int] = []
+
+    def channels_of(x: int, index: int) -> int:
+        return in_channels if (index == 0 and x == -1) else out_channels[x]
+
+    layers, save, table = [], set(), []
+    for i, row in enumerate(rows):
+        f, n, module_name, args = _check_row(source, i, row)
+        try:
+            spec = registry.get(module_name)
+        except registry.UnknownModuleError as err:
+            raise ModelConfigError(f"{source}: layer {i}: {err}") from None
+        n = scale_repeats(n, depth)
+        args = _resolve_arg(args, top) if isinstance(args, list) else dict(args)
+        module, c_out, shown = builder.build(i, spec, f, n, args, lambda x, i=i: channels_of(x, i))
+        module.i, module.f, module.type = i, f, spec.name
+        layers.append(module)
+        out_channels.append(c_out)
+        save.update(i + x if x < 0 else x for x in (f if isinstance(f, list) else [f]) if x != -1)
+        table.append((i, f, n, spec.name, shown))
+
+    if data.get("activation"):
+        _apply_activation(nn.ModuleList(layers), data["activation"], source)
+    model = DetectionModel(layers, sorted(save), data, names=names, table=table)
+    if verbose:
+        print(model.info())
+    return model
+
+
+def list_modules(role: str | None = None) -> list[str]:
+    """Every module a model YAML may name (built-ins registered), optionally of one ``role``."""
+    return registry.list_modules(role)
