@@ -12,10 +12,9 @@ Usage::
 """
 
 # ruff: noqa: E402
-import os
+import common
 
-for _var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
-    os.environ.setdefault(_var, "1")  # one core: numpy's BLAS must not spawn threads either
+common.one_core_environment()  # before numpy loads
 
 import argparse
 import json
@@ -27,16 +26,6 @@ import numpy as np
 from fruitnet.data.synthetic import render_scene
 from fruitnet.harvest.diameter import estimate_diameter
 from fruitnet.harvest.edges import extract_edges
-
-
-def single_core() -> None:
-    cv2.setNumThreads(1)
-    try:
-        import torch
-
-        torch.set_num_threads(1)
-    except ImportError:
-        pass
 
 
 def roi_of(image: np.ndarray, box, margin: float = 0.1) -> np.ndarray:
@@ -108,7 +97,7 @@ def main() -> None:
     ap.add_argument("--repeats", type=int, default=5, help="timing repeats per fruit (best of)")
     ap.add_argument("--out", help="write the results as json")
     args = ap.parse_args()
-    single_core()
+    common.single_core()
     results = {"speed": bench_speed(args)}
     print(json.dumps(results, indent=1))
     if args.out:

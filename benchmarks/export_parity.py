@@ -22,6 +22,7 @@ from pathlib import Path
 
 import numpy as np
 import torch
+from common import publish
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -92,11 +93,7 @@ def main(argv: list[str] | None = None) -> int:
         lines = [] if args.skip_configs else config_parity(Path(tmp))
         if args.weights and args.images:
             lines += ["", *nms_parity(args.weights, args.images, Path(tmp))]
-    report = "\n".join(lines) + "\n"
-    print(report)
-    if args.md:
-        args.md.write_text(report)
-    return 0
+    return publish("\n".join(lines), args.md)
 
 
 if __name__ == "__main__":

@@ -19,10 +19,9 @@ Usage::
 from __future__ import annotations
 
 # ruff: noqa: E402
-import os
+import common
 
-for _var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
-    os.environ.setdefault(_var, "1")  # one core: numpy's BLAS must not spawn threads either
+common.one_core_environment()  # before numpy loads
 
 import argparse
 import json
@@ -42,16 +41,6 @@ from fruitnet.harvest.ripeness import colour_ripeness
 BANDS = [(0.0, 0.1), (0.1, 0.3), (0.3, 0.5), (0.5, 1.01)]
 # the operator sets the hue ranges for the variety grown (seed 000's red ranges for red fruit)
 VARIETY_HUES = {"red": ((0, 15), (165, 180)), "yellow": ((10, 35),), "green": ((22, 55),)}
-
-
-def single_core() -> None:
-    cv2.setNumThreads(1)
-    try:
-        import torch
-
-        torch.set_num_threads(1)
-    except ImportError:
-        pass
 
 
 def scenes(kind: str, n: int, seed0: int, imgsz: int):
@@ -333,7 +322,7 @@ def main() -> None:
     ap.add_argument("--sections", default="diameter,occlusion,pose,ripeness")
     ap.add_argument("--out", help="write the results as json")
     args = ap.parse_args()
-    single_core()
+    common.single_core()
     results = {"scenes_per_kind": args.scenes, "imgsz": args.imgsz}
     fns = {
         "diameter": bench_diameter,

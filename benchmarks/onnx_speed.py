@@ -7,7 +7,7 @@ onnxslim is not installed and would need the network), so that importing ultraly
 with :func:`fruitnet.export.onnx_export.export_onnx`. Both sessions use the same options
 (:func:`fruitnet.inference.onnx_runtime.session_options`: ORT_ENABLE_ALL, ``--threads`` intra-op
 threads) and the same letterboxed frame; the two models take turns in blocks of 10 runs
-(:func:`fruitnet.benchmark.speed.time_onnx_side_by_side`), so load drift hits both equally.
+(:func:`fruitnet.benchmark.timing.time_onnx_side_by_side`), so load drift hits both equally.
 
 Usage:
     python benchmarks/onnx_speed.py [--nc 1] [--imgsz 640] [--runs 200] [--threads 2]
@@ -23,6 +23,7 @@ import tempfile
 from pathlib import Path
 
 import numpy as np
+from common import publish
 
 ULTRALYTICS_EXPORT = """
 import sys, shutil, pathlib, yaml
@@ -59,16 +60,6 @@ def export_both(nc: int, imgsz: int, tmp: Path) -> tuple[Path, Path, int]:
     return fn, ul, int(proc.stdout.strip().splitlines()[-1])
 
 
-def report(samples: dict[str, np.ndarray], header: str) -> str:
-    lines = [header, "", "| model | median (ms) | p90 (ms) | mean (ms) | FPS (median) |",
-             "|---|---|---|---|---|"]  # fmt: skip
-    for name, s in samples.items():
-        med = float(np.median(s))
-        lines.append(f"| {name} | {med:.2f} | {np.percentile(s, 90):.2f} | {s.mean():.2f} | "
-                     f"{1000 / med:.1f} |")  # fmt: skip
-    return "\n".join(lines) + "\n"
-
-
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--nc", type=int, default=1)
@@ -80,6 +71,7 @@ def main(argv: list[str] | None = None) -> int:
     args = p.parse_args(argv)
     import onnxruntime as ort
 
+    from fruitnet.benchmark.report import latency_table
     from fruitnet.benchmark.timing import frame_blob, time_onnx_side_by_side
 
     with tempfile.TemporaryDirectory() as tmp:
@@ -89,16 +81,13 @@ def main(argv: list[str] | None = None) -> int:
             args.runs, args.warmup, args.threads,
         )  # fmt: skip
     ratio = np.median(samples["fruitnet yolov8n"]) / np.median(samples["Ultralytics yolov8n"])
-    text = report(samples, (
+    text = latency_table(samples, (
         f"YOLOv8n nc={args.nc}, 1×3×{args.imgsz}×{args.imgsz} float32, onnxruntime "
         f"{ort.__version__} CPU, {args.threads} intra-op threads, ORT_ENABLE_ALL, {args.runs} "
         f"runs each in alternating blocks of 10 after {args.warmup} warm-up (Ultralytics "
         f"model: {ul_params:,} params)"
     )) + f"\nfruitnet / Ultralytics median latency: {ratio:.3f}\n"  # fmt: skip
-    print(text)
-    if args.md:
-        args.md.write_text(text)
-    return 0
+    return publish(text, args.md)
 
 
 if __name__ == "__main__":

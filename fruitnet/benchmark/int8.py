@@ -12,12 +12,11 @@ import os
 from pathlib import Path
 
 import numpy as np
-import onnxruntime as ort
 
 from fruitnet.benchmark.timing import frame_blob, time_onnx_side_by_side
 from fruitnet.evaluation.validator import validate
 from fruitnet.export.metadata import read_metadata
-from fruitnet.inference.onnx_runtime import OrtModule, session_options
+from fruitnet.inference.onnx_runtime import OrtModule
 
 
 def int8_report(
@@ -26,29 +25,35 @@ def int8_report(
     data: str | Path | None = None,
     runs: int = 30,
     threads: int | None = None,
+    warmup: int = 5,
 ) -> dict[str, float]:
     """Speed-up of an INT8 model over its FP32 source, and its mAP change on ``data``'s val set
     (module docstring; accuracy only with ``data``).
 
     Returns:
-        ``fp32_ms``, ``int8_ms``, ``speedup``, ``threads``; with ``data`` also ``fp32_map50``,
-        ``int8_map50``, ``fp32_map50_95``, ``int8_map50_95`` and ``map50_change_points``.
+        ``fp32_ms``, ``int8_ms`` (medians), ``fp32_p90_ms``, ``int8_p90_ms``, ``speedup``,
+        ``threads``; with ``data`` also ``{fp32,int8}_{map50,map50_95,precision,recall}`` and
+        ``map50_change_points``.
     """
     meta = read_metadata(fp32)
     h, w = int(meta["imgsz"][0]), int(meta["imgsz"][-1])
-    blob = frame_blob((h, w), int(meta.get("batch", 1)))
+    batch = int(meta.get("batch", 1))
     threads = threads or os.cpu_count() or 1
-    times = time_onnx_side_by_side({"fp32": Path(fp32), "int8": Path(int8)}, blob, runs, 5, threads)
-    out = {k + "_ms": float(np.median(v)) for k, v in times.items()}
+    paths = {"fp32": Path(fp32), "int8": Path(int8)}
+    times = time_onnx_side_by_side(paths, frame_blob((h, w), batch), runs, warmup, threads)
+    out: dict[str, float] = {}
+    for name, samples in times.items():
+        out[f"{name}_ms"] = float(np.median(samples))
+        out[f"{name}_p90_ms"] = float(np.percentile(samples, 90))
     out["speedup"] = out["fp32_ms"] / out["int8_ms"]
     out["threads"] = threads
     if data is not None:
-        for name, path in (("fp32", fp32), ("int8", int8)):
-            session = ort.InferenceSession(str(path), sess_options=session_options(threads),
-                                           providers=["CPUExecutionProvider"])  # fmt: skip
-            model = OrtModule(session, read_metadata(path))
-            m = validate(model, data=str(data), imgsz=max(h, w), batch=int(meta.get("batch", 1)))
-            out[f"{name}_map50"], out[f"{name}_map50_95"] = m["map50"], m["map50_95"]
+        for name, path in paths.items():
+            m = validate(OrtModule.from_path(path, threads), data=str(data), imgsz=max(h, w),
+                         batch=batch)  # fmt: skip
+            for key, metric in (("map50", "map50"), ("map50_95", "map50_95"),
+                                ("precision", "ul_precision"), ("recall", "ul_recall")):
+                out[f"{name}_{key}"] = float(m[metric])  # fmt: skip
         out["map50_change_points"] = 100 * (out["int8_map50"] - out["fp32_map50"])
     return out
 

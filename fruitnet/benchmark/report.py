@@ -6,6 +6,8 @@ import csv
 from dataclasses import asdict
 from pathlib import Path
 
+import numpy as np
+
 from fruitnet.benchmark.speed import BenchResult
 from fruitnet.models.complexity import FLOPS_CONVENTION
 
@@ -52,3 +54,15 @@ def write_csv(rows: list[BenchResult], path: str | Path) -> Path:
         writer.writeheader()
         writer.writerows(asdict(r) for r in rows)
     return path
+
+
+def latency_table(samples: dict[str, np.ndarray], header: str = "") -> str:
+    """Median, p90 and mean latency (ms) and the median's FPS per model, as a Markdown table."""
+    lines = [header, ""] if header else []
+    lines += ["| model | median (ms) | p90 (ms) | mean (ms) | FPS (median) |",
+              "|---|---|---|---|---|"]  # fmt: skip
+    for name, s in samples.items():
+        med = float(np.median(s))
+        lines.append(f"| {name} | {med:.2f} | {np.percentile(s, 90):.2f} | {s.mean():.2f} | "
+                     f"{1000 / med:.1f} |")  # fmt: skip
+    return "\n".join(lines) + "\n"

@@ -16,11 +16,10 @@ from typing import Any
 
 import cv2
 import numpy as np
-import onnxruntime as ort
 
 from fruitnet.data.letterbox import letterbox
 from fruitnet.data.synthetic import render_scene
-from fruitnet.inference.onnx_runtime import session_options
+from fruitnet.inference.onnx_runtime import ort_session
 
 
 def sample_frame(source_hw: tuple[int, int] = (720, 1280), seed: int = 0) -> np.ndarray:
@@ -80,10 +79,9 @@ def time_onnx_side_by_side(
     paths: dict[str, Path], blob: np.ndarray, runs: int, warmup: int, threads: int, block: int = 10
 ) -> dict[str, np.ndarray]:
     """:func:`time_side_by_side` of ONNX models on the same input, every session with the same
-    options (:func:`fruitnet.inference.onnx_runtime.session_options`)."""
+    options (:func:`fruitnet.inference.onnx_runtime.ort_session`)."""
     fns = {}
     for name, path in paths.items():
-        session = ort.InferenceSession(str(path), sess_options=session_options(threads),
-                                       providers=["CPUExecutionProvider"])  # fmt: skip
+        session = ort_session(path, threads)
         fns[name] = functools.partial(session.run, None, {session.get_inputs()[0].name: blob})
     return time_side_by_side(fns, runs, warmup, block)

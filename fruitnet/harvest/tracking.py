@@ -12,22 +12,12 @@ from collections import deque
 from dataclasses import dataclass
 
 import numpy as np
+import torch
 from scipy.optimize import linear_sum_assignment
 
-__all__ = ["IoUTracker", "MovingAverage", "Track", "box_iou"]
+from fruitnet.ops.boxes import box_iou
 
-
-def box_iou(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """Pairwise IoU ``[N, M]`` of ``xyxy`` boxes ``a [N, 4]`` and ``b [M, 4]``."""
-    a = np.asarray(a, np.float64).reshape(-1, 4)
-    b = np.asarray(b, np.float64).reshape(-1, 4)
-    lt = np.maximum(a[:, None, :2], b[None, :, :2])
-    rb = np.minimum(a[:, None, 2:], b[None, :, 2:])
-    inter = np.clip(rb - lt, 0, None).prod(-1)
-    area_a = np.clip(a[:, 2:] - a[:, :2], 0, None).prod(-1)
-    area_b = np.clip(b[:, 2:] - b[:, :2], 0, None).prod(-1)
-    union = area_a[:, None] + area_b[None, :] - inter
-    return np.where(union > 0, inter / np.maximum(union, 1e-12), 0.0)
+__all__ = ["IoUTracker", "MovingAverage", "Track"]
 
 
 @dataclass
@@ -81,7 +71,8 @@ class IoUTracker:
         ids = np.full(len(boxes), -1, np.int64)
         matched_tracks = set()
         if self.tracks and len(boxes):
-            iou = box_iou(np.stack([t.box for t in self.tracks]), boxes)
+            previous = torch.from_numpy(np.stack([t.box for t in self.tracks]))
+            iou = box_iou(previous, torch.from_numpy(boxes)).nan_to_num(0.0).numpy()
             for ti, bi in self._assign(iou):
                 track = self.tracks[ti]
                 track.box, track.hits, track.missed = boxes[bi], track.hits + 1, 0

@@ -49,6 +49,17 @@ def session_options(threads: int | None = None, spinning: bool = True) -> Any:
     return options
 
 
+def ort_session(
+    path: str | os.PathLike, threads: int | None = None, providers: list[str] | None = None
+) -> Any:
+    """An ONNX Runtime ``InferenceSession`` of ``path`` with :func:`session_options`
+    (default provider: CPU)."""
+    import onnxruntime as ort
+
+    return ort.InferenceSession(str(path), sess_options=session_options(threads),
+                                providers=providers or ["CPUExecutionProvider"])  # fmt: skip
+
+
 class OrtModule(nn.Module):
     """An ONNX Runtime session behind the ``nn.Module`` call the predictor and validator use.
 
@@ -72,6 +83,13 @@ class OrtModule(nn.Module):
         model_input = session.get_inputs()[0]
         self.input_name = model_input.name
         self.input_dtype = np.float16 if "float16" in model_input.type else np.float32
+
+    @classmethod
+    def from_path(cls, path: str | os.PathLike, threads: int | None = None) -> OrtModule:
+        """The module of an exported file (its metadata read from the file)."""
+        session = ort_session(path, threads)
+        return cls(session, parse_metadata(dict(session.get_modelmeta().custom_metadata_map),
+                                           str(path)))  # fmt: skip
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         blob = x.detach().cpu().numpy().astype(self.input_dtype, copy=False)
@@ -111,16 +129,10 @@ class OnnxDetector(Predictor):
         max_det: int | None = None,
         threads: int | None = None,
     ) -> None:
-        import onnxruntime as ort
-
         self.path = Path(path)
         if not self.path.is_file():
             raise FileNotFoundError(f"{self.path}: ONNX model not found")
-        session = ort.InferenceSession(
-            str(self.path),
-            sess_options=session_options(threads),
-            providers=providers or ["CPUExecutionProvider"],
-        )
+        session = ort_session(self.path, threads, providers)
         self.metadata = parse_metadata(dict(session.get_modelmeta().custom_metadata_map), str(path))
         self.model = OrtModule(session, self.metadata)
         self.device = torch.device("cpu")

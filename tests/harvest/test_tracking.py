@@ -2,12 +2,7 @@
 
 import numpy as np
 
-from fruitnet.harvest.tracking import IoUTracker, MovingAverage, box_iou
-
-
-def test_box_iou():
-    iou = box_iou([[0, 0, 10, 10]], [[5, 0, 15, 10], [20, 20, 30, 30], [0, 0, 10, 10]])
-    np.testing.assert_allclose(iou, [[50 / 150, 0.0, 1.0]])
+from fruitnet.harvest.tracking import IoUTracker, MovingAverage
 
 
 def test_ids_stable_through_missed_frame_and_expire():

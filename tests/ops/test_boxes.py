@@ -124,3 +124,9 @@ def test_dist_box_round_trip_and_clamp():
     )
     big = torch.tensor([[-10.0, 1.5, 30.0, 7.5]])
     assert bbox2dist(points, big, 14.99)[0].tolist() == pytest.approx([14.99, 2.0, 14.99, 4.0])
+
+
+def test_box_iou_pairwise():
+    a = torch.tensor([[0.0, 0, 10, 10]], dtype=torch.float64)
+    b = torch.tensor([[5.0, 0, 15, 10], [20, 20, 30, 30], [0, 0, 10, 10]], dtype=torch.float64)
+    torch.testing.assert_close(box_iou(a, b), torch.tensor([[50 / 150, 0.0, 1.0]]).double())

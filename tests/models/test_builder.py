@@ -11,7 +11,7 @@ import yaml
 import fruitnet
 from fruitnet.models.builder import ModelConfigError, make_divisible, scale_repeats
 
-GOLDEN = yaml.safe_load((Path(__file__).parent / "golden" / "model_complexity.yaml").read_text())
+GOLDEN = yaml.safe_load((Path(__file__).parents[1] / "golden" / "model_complexity.yaml").read_text())
 
 
 @pytest.mark.parametrize(
