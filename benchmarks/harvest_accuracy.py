@@ -39,7 +39,7 @@ from fruitnet.harvest.occlusion import OcclusionParams, calibrate_occlusion, occ
 from fruitnet.harvest.ripeness import colour_ripeness
 
 BANDS = [(0.0, 0.1), (0.1, 0.3), (0.3, 0.5), (0.5, 1.01)]
-# the operator sets the hue ranges for the variety grown (seed 000's red ranges for red fruit)
+# the operator sets the hue ranges for the variety grown (red: Zhang et al., Sensors 2026)
 VARIETY_HUES = {"red": ((0, 15), (165, 180)), "yellow": ((10, 35),), "green": ((22, 55),)}
 
 

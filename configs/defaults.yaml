@@ -46,7 +46,7 @@ train:                  # tuned for a short CPU schedule (Ultralytics: 100 epoch
   plots: true
   loss: {}              # head loss gains, e.g. {box: 7.5, cls: 0.5, dfl: 1.5}
 
-augment:                # Ultralytics' defaults plus the seeds' photometric set (0 = off)
+augment:                # Ultralytics' defaults plus the papers' photometric set (0 = off)
   hsv_h: 0.015
   hsv_s: 0.7
   hsv_v: 0.4

@@ -10,7 +10,8 @@ records, next to the class, the few facts the builder needs to turn a YAML row
     How input/output channels are derived:
 
     * ``"block"``: the constructor is ``cls(in_channels, out_channels, *args)``. ``args[0]`` of the
-      YAML row is the output channel count and is scaled by the model width (REFERENCE §2).
+      YAML row is the output channel count and is scaled by the model width (as Ultralytics'
+      ``parse_model``; see ``docs/reference.md``).
     * ``"attention"``: the constructor is ``cls(channels, *args)``; the channel count comes from the
       input, the YAML args are the module's own hyper-parameters (reduction, kernel size ...).
       Output channels equal input channels.

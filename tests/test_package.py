@@ -10,10 +10,10 @@ import os
 import subprocess
 import sys
 import textwrap
-import tomllib
 from pathlib import Path
 
 import pytest
+import tomllib
 
 ROOT = Path(__file__).resolve().parents[1]
 PACKAGE = ROOT / "fruitnet"
@@ -96,8 +96,16 @@ def test_layers_point_one_way():
                 bad = [d for d in deps if not d.startswith(allowed)]
                 assert not bad, f"{module} imports {bad}"
     upper = ("fruitnet.benchmark", "fruitnet.ablation", "fruitnet.harvest", "fruitnet.cli")
-    lower = ("fruitnet.models", "fruitnet.data", "fruitnet.engine", "fruitnet.evaluation",
-             "fruitnet.inference", "fruitnet.export", "fruitnet.heads", "fruitnet.backbones")
+    lower = (
+        "fruitnet.models",
+        "fruitnet.data",
+        "fruitnet.engine",
+        "fruitnet.evaluation",
+        "fruitnet.inference",
+        "fruitnet.export",
+        "fruitnet.heads",
+        "fruitnet.backbones",
+    )
     for module, deps in graph.items():
         if module.startswith(lower):
             assert not [d for d in deps if d.startswith(upper)], (module, deps)
@@ -116,7 +124,8 @@ def test_import_fruitnet_has_no_side_effects():
     torch's thread count, nor matplotlib's backend."""
     env = {k: v for k, v in os.environ.items()
            if k not in ("OMP_WAIT_POLICY", "NO_ALBUMENTATIONS_UPDATE", "MPLBACKEND")}  # fmt: skip
-    out = _python("""
+    out = _python(
+        """
         import json, os, sys
         import fruitnet
         lazy = sorted({"torch", "cv2", "matplotlib", "albumentations"} & set(sys.modules))
@@ -132,7 +141,9 @@ def test_import_fruitnet_has_no_side_effects():
         print(json.dumps({"lazy": lazy, "changed": changed, "threads": torch.get_num_threads(),
                           "backend": [str(backend),
                                       str(dict.__getitem__(matplotlib.rcParams, "backend"))]}))
-    """, env=env)
+    """,
+        env=env,
+    )
     result = json.loads(out)
     assert result["lazy"] == [], "import fruitnet alone must not load these"
     assert result["changed"] == [], "importing fruitnet changed os.environ"
@@ -142,7 +153,8 @@ def test_import_fruitnet_has_no_side_effects():
 
 def test_configure_cpu_applies_the_wait_policy_only_before_torch_loads():
     env = {k: v for k, v in os.environ.items() if k != "OMP_WAIT_POLICY"}
-    out = _python("""
+    out = _python(
+        """
         import json, os
         import fruitnet
         first = fruitnet.configure_cpu()
@@ -150,7 +162,9 @@ def test_configure_cpu_applies_the_wait_policy_only_before_torch_loads():
         second = fruitnet.configure_cpu(threads=1)
         print(json.dumps([first, second, os.environ.get("OMP_WAIT_POLICY"),
                           torch.get_num_threads()]))
-    """, env=env)
+    """,
+        env=env,
+    )
     first, second, policy, threads = json.loads(out)
     assert first["wait_policy_applied"] is True and policy == "PASSIVE"
     assert second["wait_policy_applied"] is False and threads == 1
@@ -181,7 +195,8 @@ def test_wheel_works_from_another_folder(tmp_path):
     subprocess.run([*pip, "install", "--no-deps", "--target", str(target), str(wheel)],
                    check=True, timeout=600)  # fmt: skip
     env = {**os.environ, "PYTHONPATH": str(target), "FRUITNET_HOME": str(tmp_path / "home")}
-    out = _python("""
+    out = _python(
+        """
         import json
         import fruitnet
         from fruitnet.ablation import run_ablation
@@ -196,13 +211,22 @@ def test_wheel_works_from_another_folder(tmp_path):
                           "params": sum(p.numel() for p in model.parameters()),
                           "best": str(result.best),
                           "variants": sorted(r["variant"] for r in rows)}))
-    """, cwd=work, env=env)
+    """,
+        cwd=work,
+        env=env,
+    )
     result = json.loads(out.strip().splitlines()[-1])
     assert result["file"].startswith(str(target)) and result["configs"].startswith(str(target))
     assert result["params"] == 3_011_043
     assert (work / result["best"]).is_file()  # trained in the working folder
     assert result["variants"] == ["+C2f-FasterBlock", "+C2f-FasterBlock+SE", "+SE", "baseline"]
-    cli = subprocess.run([sys.executable, "-m", "fruitnet", "info", "yolo11n.yaml", "--nc", "1"],
-                         capture_output=True, text=True, cwd=work, env=env, timeout=300)
+    cli = subprocess.run(
+        [sys.executable, "-m", "fruitnet", "info", "yolo11n.yaml", "--nc", "1"],
+        capture_output=True,
+        text=True,
+        cwd=work,
+        env=env,
+        timeout=300,
+    )
     assert cli.returncode == 0 and "2,590,035 parameters" in cli.stdout, cli.stderr
     assert (target / "bin" / "fruitnet").is_file()

@@ -1,4 +1,4 @@
-"""`python tools/ablate.py ARGS` is `fruitnet ablate ARGS` (see `fruitnet ablate --help`)."""
+"""`python tools/ablate.py ARGS` runs `fruitnet ablate ARGS` (see its `--help`)."""
 
 import sys
 

@@ -1,4 +1,4 @@
-"""`python tools/analyze.py ARGS` is `fruitnet analyze ARGS` (see `fruitnet analyze --help`)."""
+"""`python tools/analyze.py ARGS` runs `fruitnet analyze ARGS` (see its `--help`)."""
 
 import sys
 

@@ -1,4 +1,4 @@
-"""`python tools/benchmark.py ARGS` is `fruitnet benchmark ARGS` (see `fruitnet benchmark --help`)."""
+"""`python tools/benchmark.py ARGS` runs `fruitnet benchmark ARGS` (see its `--help`)."""
 
 import sys
 

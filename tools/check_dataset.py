@@ -1,4 +1,4 @@
-"""`python tools/check_dataset.py ARGS` is `fruitnet check ARGS` (see `fruitnet check --help`)."""
+"""`python tools/check_dataset.py ARGS` runs `fruitnet check ARGS` (see its `--help`)."""
 
 import sys
 

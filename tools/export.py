@@ -1,4 +1,4 @@
-"""`python tools/export.py ARGS` is `fruitnet export ARGS` (see `fruitnet export --help`)."""
+"""`python tools/export.py ARGS` runs `fruitnet export ARGS` (see its `--help`)."""
 
 import sys
 

@@ -1,4 +1,4 @@
-"""`python tools/import_weights.py ARGS` is `fruitnet import ARGS` (see `fruitnet import --help`)."""
+"""`python tools/import_weights.py ARGS` runs `fruitnet import ARGS` (see its `--help`)."""
 
 import sys
 

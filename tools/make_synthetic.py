@@ -1,4 +1,4 @@
-"""`python tools/make_synthetic.py ARGS` is `fruitnet synth ARGS` (see `fruitnet synth --help`)."""
+"""`python tools/make_synthetic.py ARGS` runs `fruitnet synth ARGS` (see its `--help`)."""
 
 import sys
 

@@ -1,4 +1,4 @@
-"""`python tools/model_info.py ARGS` is `fruitnet info ARGS` (see `fruitnet info --help`)."""
+"""`python tools/model_info.py ARGS` runs `fruitnet info ARGS` (see its `--help`)."""
 
 import sys
 

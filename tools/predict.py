@@ -1,4 +1,4 @@
-"""`python tools/predict.py ARGS` is `fruitnet predict ARGS` (see `fruitnet predict --help`)."""
+"""`python tools/predict.py ARGS` runs `fruitnet predict ARGS` (see its `--help`)."""
 
 import sys
 

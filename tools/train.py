@@ -1,4 +1,4 @@
-"""`python tools/train.py ARGS` is `fruitnet train ARGS` (see `fruitnet train --help`)."""
+"""`python tools/train.py ARGS` runs `fruitnet train ARGS` (see its `--help`)."""
 
 import sys
 

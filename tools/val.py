@@ -1,4 +1,4 @@
-"""`python tools/val.py ARGS` is `fruitnet val ARGS` (see `fruitnet val --help`)."""
+"""`python tools/val.py ARGS` runs `fruitnet val ARGS` (see its `--help`)."""
 
 import sys
 

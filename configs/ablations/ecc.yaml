@@ -1,6 +1,6 @@
-# Seed 002, Table 1 (YOLOv8s-ECC, tomato fruit + calyx): the ECA / CA / CBAM ablation on YOLOv8s,
-# the paper's 8 groups, with per-class P, R, mAP50 on the synthetic tomato data (classes
-# tomato_ripe, tomato_unripe, calyx).
+# Zhuang et al., Horticulturae 2026, Table 1 (YOLOv8s-ECC, tomato fruit + calyx): the ECA / CA /
+# CBAM ablation on YOLOv8s, the paper's 8 groups, with per-class P, R, mAP50 on the synthetic
+# tomato data (classes tomato_ripe, tomato_unripe, calyx).
 #   python tools/ablate.py configs/ablations/ecc.yaml              # train + measure
 #   python tools/ablate.py configs/ablations/ecc.yaml --no-train   # complexity columns only
 # Group 8 (all three) equals configs/models/yolov8-ecc.yaml (tests check it).

@@ -1,4 +1,4 @@
-# Seed 000, Table 2 (Zhang et al., Sensors 2026): the C2f-FasterBlock x SE-attention ablation of the
+# Zhang et al., Sensors 2026, Table 2: the C2f-FasterBlock x SE-attention ablation of the
 # lightweight YOLOv8n apple detector, as a 2x2 grid on the synthetic apple data.
 #   python tools/ablate.py configs/ablations/faster_se.yaml              # train + measure
 #   python tools/ablate.py configs/ablations/faster_se.yaml --no-train   # complexity columns only

@@ -1,7 +1,8 @@
-# Seed 001 (fruit localization for a harvesting robot): the paper's ablation starts from YOLOv12n and
-# integrates C3k2, SPPF (cascaded pooling for large fruit) and C2PSA (position-sensitive attention
-# for small fruit). Here: the YOLO12 backbone (C3k2 at P2/P3, A2C2f area attention at P4/P5) ends in
-# YOLO11's SPPF + C2PSA tail (layers 9-10), and the neck is YOLO11's C3k2 PAN. One class (apple).
+# Mei et al., Agriculture 2025 (fruit localization for a harvesting robot): the paper's ablation
+# starts from YOLOv12n and integrates C3k2, SPPF (cascaded pooling for large fruit) and C2PSA
+# (position-sensitive attention for small fruit). Here: the YOLO12 backbone (C3k2 at P2/P3, A2C2f
+# area attention at P4/P5) ends in YOLO11's SPPF + C2PSA tail (layers 9-10), and the neck is
+# YOLO11's C3k2 PAN. One class (apple).
 nc: 1
 scales: # [depth, width, max_channels]
   n: [0.50, 0.25, 1024]

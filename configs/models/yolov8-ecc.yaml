@@ -1,4 +1,5 @@
-# Seed 002 (YOLOv8s-ECC, tomato fruit + calyx pose): YOLOv8 with three attention types.
+# Zhuang et al., Horticulturae 2026 (YOLOv8s-ECC, tomato fruit + calyx pose): YOLOv8 with three
+# attention types.
 #  - ECA (adaptive 1-D kernel) after every down-sampling Conv of the backbone (layers 1, 3, 6, 9, 12),
 #    "after each scale-changing layer";
 #  - CoordAtt (reduction 32) at the end of the backbone, before SPPF (layer 14);

@@ -1,8 +1,9 @@
-# Seed 000 (lightweight YOLOv8n + C2f-FasterBlock + SE for apple detection in active perception):
-# every C2f -> C2f-Faster (see yolov8-faster.yaml) and one SE block (reduction 16) on the SPPF output,
-# the layer where the backbone's deepest features enter the neck and feed all three scales. The
-# paper does not give its exact SE placement; its 1,983,068-param model is not reproducible from its
-# text. This placement gives yolov8n nc=1: see README (params / GFLOPs table).
+# Zhang et al., Sensors 2026 (lightweight YOLOv8n + C2f-FasterBlock + SE for apple detection in
+# active perception): every C2f -> C2f-Faster (see yolov8-faster.yaml) and one SE block (reduction
+# 16) on the SPPF output, the layer where the backbone's deepest features enter the neck and feed
+# all three scales. The paper does not give its exact SE placement; its 1,983,068-param model is
+# not reproducible from its text. This placement gives yolov8n nc=1: see README (params / GFLOPs
+# table).
 nc: 80
 scales: # [depth, width, max_channels]
   n: [0.33, 0.25, 1024]

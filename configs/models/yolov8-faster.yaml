@@ -1,6 +1,7 @@
-# Ablation member of seed 000 (lightweight YOLOv8n for apple active perception): YOLOv8 with
-# every C2f replaced by C2f-Faster (C2f skeleton whose bottlenecks are FasterNet FasterBlocks:
-# PConv 3x3 on 1/4 of the channels + two 1x1 convs, residual). Same graph and indices as yolov8.yaml.
+# Ablation member of Zhang et al., Sensors 2026 (lightweight YOLOv8n for apple active perception):
+# YOLOv8 with every C2f replaced by C2f-Faster (C2f skeleton whose bottlenecks are FasterNet
+# FasterBlocks: PConv 3x3 on 1/4 of the channels + two 1x1 convs, residual). Same graph and
+# indices as yolov8.yaml.
 #   yolov8n nc=80: 2,452,000 params; nc=1: 2,305,843 params
 nc: 80
 scales: # [depth, width, max_channels]

@@ -1,6 +1,7 @@
-# Ablation member of seed 000: YOLOv8 plus one SE (squeeze-and-excitation, reduction 16) block on
-# the SPPF output (layer 10), the "key layer" where the backbone's deepest features enter the
-# neck; all three detection scales are fed from it. Neck indices shift by one from yolov8.yaml.
+# Ablation member of Zhang et al., Sensors 2026: YOLOv8 plus one SE (squeeze-and-excitation,
+# reduction 16) block on the SPPF output (layer 10), the "key layer" where the backbone's deepest
+# features enter the neck; all three detection scales are fed from it. Neck indices shift by one
+# from yolov8.yaml.
 nc: 80
 scales: # [depth, width, max_channels]
   n: [0.33, 0.25, 1024]

@@ -33,7 +33,6 @@ OPS = ("replace", "insert", "set")
 SECTIONS = ("backbone", "head")
 
 
-
 class _Graph:
     """Rows of a model YAML with, for each, its base index (None for inserted rows)."""
 

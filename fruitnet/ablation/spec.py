@@ -47,7 +47,6 @@ SPEC_KEYS = {"name", "description", "model", "data", "train", "augment", "seeds"
 LEVEL_MARKS = {"off": "×", "on": "✓"}
 
 
-
 @dataclass
 class Variant:
     """One model variant: its name, its factor levels (table columns) and its patches."""

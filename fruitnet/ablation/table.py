@@ -1,9 +1,9 @@
 """Ablation tables in the papers' layout: Markdown and CSV, mean ± std over seeds.
 
-Columns: variant, one ✓/× column per factor (or per named patch for groups), overall P, R,
-mAP50, mAP50-95, per class P, R, mAP50 (when ``per_class``), then weights (MB), GFLOPs, params
-and FPS per benchmarked runtime — seed 000 Table 2 / seed 002 Table 1. Trials run without
-training show only the complexity columns.
+Columns: variant, one ✓/× column per factor (or per named patch for groups), overall P, R, mAP50,
+mAP50-95, per class P, R, mAP50 (when ``per_class``), then weights (MB), GFLOPs, params and FPS per
+benchmarked runtime — Zhang et al., Sensors 2026, Table 2 / Zhuang et al., Horticulturae 2026
+(YOLOv8s-ECC), Table 1. Trials run without training show only the complexity columns.
 """
 
 from __future__ import annotations

@@ -18,8 +18,14 @@ from typing import Any
 import yaml
 
 from fruitnet.ablation.spec import Variant, class_names, variant_model_yaml
+from fruitnet.benchmark.speed import benchmark_models
 from fruitnet.data.config import resolve_data
-from fruitnet.errors import AblationError
+from fruitnet.engine.trainer import train
+from fruitnet.errors import AblationError, CheckpointError, TrainingError
+from fruitnet.evaluation.validator import validate
+from fruitnet.models.builder import build_model
+from fruitnet.models.checkpoint import load_checkpoint
+from fruitnet.models.complexity import FLOPS_CONVENTION, profile, weight_size_mb
 
 
 def prepare_data(spec: Mapping[str, Any], out: Path) -> str:
@@ -69,9 +75,6 @@ def bench_settings(spec: dict[str, Any]) -> dict[str, Any]:
 
 def complexity(spec: dict[str, Any], variant: Variant) -> dict[str, Any]:
     """Params, GFLOPs (at the benchmark size) and fp16 weight MB of the untrained variant."""
-    from fruitnet.models.builder import build_model
-    from fruitnet.models.complexity import FLOPS_CONVENTION, profile, weight_size_mb
-
     names = class_names(spec)
     model = build_model(variant_model_yaml(spec, variant), nc=len(names), names=names)
     info = profile(model, bench_settings(spec)["imgsz"])
@@ -137,8 +140,6 @@ def summarize_metrics(metrics: dict[str, Any]) -> dict[str, Any]:
 
 
 def _trained(run_dir: Path, epochs: int) -> bool:
-    from fruitnet.models.checkpoint import CheckpointError, load_checkpoint
-
     last, best = run_dir / "weights" / "last.pt", run_dir / "weights" / "best.pt"
     if not (last.is_file() and best.is_file()):
         return False
@@ -170,8 +171,6 @@ def measure_speed(
     With lists of weights and names, all are timed side by side in one run (alternating blocks,
     :func:`fruitnet.benchmark.speed.benchmark_models`) and one dict per model is returned.
     """
-    from fruitnet.benchmark.speed import benchmark_models
-
     many = isinstance(weights, list)
     sources, names = (weights, name) if many else ([weights], [name])
     bench = bench_settings(spec)
@@ -218,9 +217,6 @@ def run_trial(
     if seed is None:
         _write_json(result_path(out, variant, None), result)
         return result
-    from fruitnet.engine.trainer import TrainingError, train
-    from fruitnet.evaluation.validator import validate
-
     experiment = write_trial_files(spec, variant, out, data)
     hyp = spec.get("train") or {}
     run_dir = out / "runs" / f"{variant.slug}-s{seed}"

@@ -120,7 +120,7 @@ class A2C2f(nn.Module):
     ``repeats`` stages is two ABlocks with ``c // 32`` heads (or a ``C3k(c, c, 2)`` when ``a2`` is
     off); ``cv2`` fuses the ``1 + repeats`` maps. With ``a2`` and ``residual`` the output is
     ``x + gamma · y`` with a per-channel layer scale ``gamma`` initialised to 0.01. Scales l/x set
-    ``residual=True, mlp_ratio=1.2`` (REFERENCE §2).
+    ``residual=True, mlp_ratio=1.2`` (as ``parse_model`` in ``ultralytics/nn/tasks.py``).
 
     Reference: Tian et al., YOLOv12, 2025; Jocher et al., Ultralytics YOLO12, 2025.
 

@@ -1,6 +1,7 @@
 """Convolution building blocks shared by every detector: Conv (Conv2d-BN-SiLU) and DWConv.
 
-Reference: the YOLOv5/YOLOv8 ``Conv`` (Jocher et al., Ultralytics), REFERENCE §3.
+Reference: the YOLOv5/YOLOv8 ``Conv`` (Jocher et al., Ultralytics,
+``ultralytics/nn/modules/conv.py``).
 """
 
 from __future__ import annotations

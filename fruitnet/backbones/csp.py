@@ -1,8 +1,8 @@
 """CSP feature blocks of the YOLOv5/v8/11 families: Bottleneck, C3, C3k, C2f and C3k2.
 
-Definitions follow REFERENCE §3 (hidden widths truncated with ``int()``). Attribute names
-(``cv1``, ``cv2``, ``cv3``, ``m``) and registration order match Ultralytics so a checkpoint
-importer can map weights by order and shape.
+Definitions follow Ultralytics' ``ultralytics/nn/modules/block.py`` (hidden widths truncated with
+``int()``). Attribute names (``cv1``, ``cv2``, ``cv3``, ``m``) and registration order match
+Ultralytics so a checkpoint importer can map weights by order and shape.
 
 References:
     Wang et al., "CSPNet: A New Backbone that can Enhance Learning Capability of CNN", CVPRW 2020.
@@ -21,7 +21,8 @@ from fruitnet.registry import register
 
 __all__ = ["Bottleneck", "C2f", "C2fSkeleton", "C3", "C3k", "C3k2"]
 
-# Tells a later head that the graph is YOLO11-style (depth-wise class branch, REFERENCE §3 Detect).
+# Tells a later head that the graph is YOLO11-style (depth-wise class branch, as Ultralytics'
+# ``Detect`` with ``legacy=False``, set by ``parse_model`` when a C3k2 or A2C2f is built).
 YOLO11_CONTEXT = {"cls_branch": "dwconv"}
 
 
@@ -246,7 +247,7 @@ class C3k2(C2fSkeleton):
 
     Shapes: ``[B, in_channels, H, W]`` → ``[B, out_channels, H, W]``.
 
-    Model scales m/l/x force ``c3k=True`` (REFERENCE §2).
+    Model scales m/l/x force ``c3k=True`` (as ``parse_model`` in ``ultralytics/nn/tasks.py``).
 
     Reference: Jocher & Qiu, Ultralytics YOLO11, 2024.
 

@@ -51,8 +51,12 @@ def int8_report(
         for name, path in paths.items():
             m = validate(OrtModule.from_path(path, threads), data=str(data), imgsz=max(h, w),
                          batch=batch)  # fmt: skip
-            for key, metric in (("map50", "map50"), ("map50_95", "map50_95"),
-                                ("precision", "ul_precision"), ("recall", "ul_recall")):
+            for key, metric in (
+                ("map50", "map50"),
+                ("map50_95", "map50_95"),
+                ("precision", "ul_precision"),
+                ("recall", "ul_recall"),
+            ):
                 out[f"{name}_{key}"] = float(m[metric])  # fmt: skip
         out["map50_change_points"] = 100 * (out["int8_map50"] - out["fp32_map50"])
     return out

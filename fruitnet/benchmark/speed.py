@@ -169,5 +169,3 @@ def benchmark_models(
 def benchmark_model(source: str | Path, *, name: str | None = None, **kwargs: Any):
     """:func:`benchmark_models` of one model (``name``: its row label)."""
     return benchmark_models([source], names=[name] if name else None, **kwargs)
-
-

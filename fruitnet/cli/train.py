@@ -5,7 +5,7 @@ Exit codes: 0 done, 1 training failed (e.g. a non-finite loss; the last good che
 
 Examples:
     fruitnet train                                       # configs/experiments/default.yaml
-    fruitnet train default.yaml epochs=5                 # an experiment by name, key=value overrides
+    fruitnet train default.yaml epochs=5                 # an experiment by name, key=value
     fruitnet train yolov8n.yaml --data data.yaml --epochs 50 --imgsz 640 --batch 16
     fruitnet train configs/models/yolov5.yaml scale=n train.lr0=0.005
     fruitnet train --resume                              # newest runs/train/*/weights/last.pt

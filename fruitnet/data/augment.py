@@ -2,7 +2,9 @@
 
 Order, as Ultralytics applies it: (mosaic of 4 on a 2s×2s canvas | letterbox to s×s) → random
 affine (degrees, translate, scale, shear; on the mosaic canvas followed by a centre crop to s×s)
-→ flips → HSV gains → the seeds' photometric set (each with its own probability, 0 = off).
+→ flips → HSV gains → the papers' photometric set (Gaussian noise, salt-and-pepper, blur, CLAHE,
+brightness/contrast: Zhuang et al., Horticulturae 2026; Zhu et al., Biomimetics 2024), each with
+its own probability, 0 = off.
 
 Boxes travel as pixel ``x1, y1, x2, y2`` (albumentations ``pascal_voc``) with an index label so
 that instance masks can follow them; boxes are clipped to the image and dropped when less than
@@ -40,10 +42,9 @@ def _import_albumentations():
 
 A = _import_albumentations()
 
-#: The ``augment`` section of ``configs/defaults.yaml``: Ultralytics' defaults plus the seeds'
-#: photometric set (probabilities, 0 = off).
+#: The ``augment`` section of ``configs/defaults.yaml``: Ultralytics' defaults plus the papers'
+#: photometric set (probabilities, 0 = off; see ``docs/papers.md``).
 DEFAULT_AUGMENT: dict[str, float] = defaults("augment")
-
 
 
 class HSVGain(A.ImageOnlyTransform):
@@ -112,7 +113,7 @@ def _affine(hyp: dict, translate: float) -> A.BasicTransform:
 
 
 def photometric_transforms(hyp: dict) -> list[A.BasicTransform]:
-    """HSV gains and the seeds' photometric set; a probability of 0 leaves a transform out."""
+    """HSV gains and the papers' photometric set; a probability of 0 leaves a transform out."""
     out: list[A.BasicTransform] = []
     if hyp["hsv_h"] or hyp["hsv_s"] or hyp["hsv_v"]:
         out.append(HSVGain(hyp["hsv_h"], hyp["hsv_s"], hyp["hsv_v"], p=1.0))

@@ -19,10 +19,10 @@ from pathlib import Path
 import yaml
 
 from fruitnet.data.images import folder_images, is_image
+from fruitnet.data.synthetic import CLASSES, ensure_default_dataset, fruitnet_home, generate_dataset
 from fruitnet.errors import DataConfigError
 
 SPLITS = ("train", "val", "test")
-
 
 
 @dataclass
@@ -165,7 +165,9 @@ def image_to_label_path(image: Path) -> Path:
 SYNTHETIC_SPEC = {"kind": "apple", "train": 200, "val": 50, "imgsz": 320, "seed": 0, "workers": 1}
 
 
-def resolve_data(data: str | os.PathLike | dict | None, root: str | os.PathLike | None = None) -> Path:
+def resolve_data(
+    data: str | os.PathLike | dict | None, root: str | os.PathLike | None = None
+) -> Path:
     """The data YAML an experiment's ``data`` value means — the one place this is decided.
 
     Args:
@@ -177,8 +179,6 @@ def resolve_data(data: str | os.PathLike | dict | None, root: str | os.PathLike 
     Returns:
         The absolute path of the data YAML.
     """
-    from fruitnet.data.synthetic import ensure_default_dataset, fruitnet_home, generate_dataset
-
     if data is None:
         return ensure_default_dataset()
     if isinstance(data, dict) and "synthetic" in data:
@@ -198,8 +198,6 @@ def resolve_data(data: str | os.PathLike | dict | None, root: str | os.PathLike 
 
 def data_names(data: str | os.PathLike | dict | None) -> list[str]:
     """Class names of an experiment's ``data`` value, without generating synthetic data."""
-    from fruitnet.data.synthetic import CLASSES
-
     if data is None:
         return list(CLASSES["apple"])
     if isinstance(data, dict) and "synthetic" in data:

@@ -1,11 +1,13 @@
-"""Engine: training, validation, prediction, checkpoints, metrics and export.
+"""Engine: training only — experiment configs, the trainer, optimiser, EMA, DDP and run state.
 
-Entry points load lazily (``import fruitnet`` imports this package, and must stay fast)::
+Entry points load lazily::
 
-    from fruitnet.engine import train, validate, load
-    result = train("configs/experiments/default.yaml", ["epochs=5"])
-    metrics = validate(result.best)
-    detections = load(result.best).predict("image.jpg")
+    from fruitnet.engine import train
+    result = train("default.yaml", ["epochs=5"])
+    result.best, result.metrics["map50"]
+
+Validation lives in :mod:`fruitnet.evaluation`, prediction in :mod:`fruitnet.inference`,
+checkpoints in :mod:`fruitnet.models.checkpoint`.
 """
 
 from __future__ import annotations
@@ -19,18 +21,8 @@ _LAZY = {
     "TrainResult": "fruitnet.engine.trainer",
     "TrainingError": "fruitnet.engine.trainer",
     "load_experiment": "fruitnet.engine.experiment",
-    "validate": "fruitnet.evaluation.validator",
-    "Validator": "fruitnet.evaluation.validator",
-    "fitness": "fruitnet.evaluation.validator",
-    "load": "fruitnet.inference.predictor",
-    "Predictor": "fruitnet.inference.predictor",
-    "PredictError": "fruitnet.inference.predictor",
     "ModelEMA": "fruitnet.engine.ema",
     "build_optimizer": "fruitnet.engine.optim",
-    "save_checkpoint": "fruitnet.models.checkpoint",
-    "load_checkpoint": "fruitnet.models.checkpoint",
-    "model_from_checkpoint": "fruitnet.models.checkpoint",
-    "CheckpointError": "fruitnet.models.checkpoint",
 }
 
 

@@ -1,4 +1,4 @@
-"""Optimizer, parameter groups, warm-up and learning-rate schedule (REFERENCE §5).
+"""Optimizer, parameter groups, warm-up and learning-rate schedule (Ultralytics/YOLOv5 defaults).
 
 Three parameter groups as Ultralytics/YOLOv5: ``weight`` (conv/linear weights, with weight decay),
 ``norm`` (normalisation-layer weights, no decay) and ``bias`` (every bias, no decay).

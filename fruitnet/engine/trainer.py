@@ -28,14 +28,15 @@ import torch.nn as nn
 import yaml
 
 from fruitnet.config import Override
-from fruitnet.data.config import resolve_data
-from fruitnet.data.loader import to_model_input
+from fruitnet.data.config import load_data_config, resolve_data
+from fruitnet.data.dataset import build_dataset
+from fruitnet.data.loader import build_dataloader, to_model_input
 from fruitnet.device import cpu_threads, resolve_device, torch_threads
 from fruitnet.engine import distributed as dist
 from fruitnet.engine.ema import ModelEMA, unwrap
 from fruitnet.engine.experiment import load_experiment
 from fruitnet.engine.final_plots import final_plots
-from fruitnet.engine.logger import ResultsCSV, describe, metrics_line, progress
+from fruitnet.engine.logger import METRIC_COLUMNS, ResultsCSV, describe, metrics_line, progress
 from fruitnet.engine.optim import Schedule, accumulation, build_optimizer
 from fruitnet.engine.trainer_state import (
     auto_workers,
@@ -46,10 +47,10 @@ from fruitnet.engine.trainer_state import (
 )
 from fruitnet.errors import TrainingError
 from fruitnet.evaluation.validator import Validator
+from fruitnet.models.builder import build_model
 from fruitnet.models.checkpoint import load_checkpoint, save_checkpoint
 
 Callback = Callable[["Trainer"], None]
-
 
 
 @dataclass
@@ -85,9 +86,6 @@ class Trainer:
         callbacks: Mapping[str, Iterable[Callback]] | None = None,
         resume: dict[str, Any] | None = None,
     ) -> None:
-        from fruitnet.data import build_dataloader, build_dataset, load_data_config
-        from fruitnet.models.builder import build_model
-
         self.cfg, self.hyp, self.run_dir = cfg, cfg["train"], run_dir
         self.callbacks = {k: list(v) for k, v in (callbacks or {}).items()}
         self.device = resolve_device(self.hyp["device"])
@@ -339,8 +337,6 @@ class Trainer:
         return False
 
     def _log(self, epoch: int, losses, lr: float, metrics: dict, seconds: float) -> None:
-        from fruitnet.engine.logger import METRIC_COLUMNS
-
         row: dict[str, Any] = {"epoch": epoch + 1, "lr": float(lr), "time": round(seconds, 1)}
         row.update({f"train/{n}": float(v) for n, v in zip(self.loss_names, losses)})
         row.update({c: float(metrics[k]) for c, k in METRIC_COLUMNS.items() if k in metrics})

@@ -1,15 +1,16 @@
 """COCO bbox mAP, vectorised, agreeing with pycocotools' ``COCOeval`` to float precision.
 
-Semantics of ``pycocotools.cocoeval`` (REFERENCE §6): images and categories are those of the GT;
-per image and category the detections are sorted by score (stable) and cut to ``max_dets``; each
-is greedily matched, at each IoU threshold 0.50:0.05:0.95, to the unmatched GT of highest IoU
-(ties to the later GT, non-ignored GT first; crowd GT may be matched repeatedly, uses the detection
-area as IoU denominator and makes the detection ignored); GT outside an area range (``area``
-field) is ignored, and so are unmatched detections whose box area is outside it; precision is made
-monotone and sampled at 101 recall points (``searchsorted(side="left")``, as pycocotools 2.0
-does); AP is the mean over classes with GT. Here all (detection, GT) IoUs of a group are computed at
-once, pairs below IoU 0.5 dropped, and the greedy matching loops over detection *rank* only
-(≤ ``max_dets`` steps), each step vectorised over groups, area ranges and IoU thresholds.
+Semantics of pycocotools' ``cocoeval.py`` (``COCOeval.evaluate`` and ``accumulate``): images and
+categories are those of the GT; per image and category the detections are sorted by score (stable)
+and cut to ``max_dets``; each is greedily matched, at each IoU threshold 0.50:0.05:0.95, to the
+unmatched GT of highest IoU (ties to the later GT, non-ignored GT first; crowd GT may be matched
+repeatedly, uses the detection area as IoU denominator and makes the detection ignored); GT outside
+an area range (``area`` field) is ignored, and so are unmatched detections whose box area is outside
+it; precision is made monotone and sampled at 101 recall points (``searchsorted(side="left")``, as
+pycocotools 2.0 does); AP is the mean over classes with GT. Here all (detection, GT) IoUs of a group
+are computed at once, pairs below IoU 0.5 dropped, and the greedy matching loops over detection
+*rank* only (≤ ``max_dets`` steps), each step vectorised over groups, area ranges and IoU
+thresholds.
 
 Where pycocotools has no answer, or an accident: a detection on an image absent from the GT raises
 ``ValueError`` (pycocotools asserts); detections of a category absent from the GT are dropped and a

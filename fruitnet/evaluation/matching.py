@@ -1,9 +1,9 @@
 """Vectorised building blocks of greedy detection-to-label matching.
 
-Both matchers, COCO's (:mod:`fruitnet.evaluation.coco_eval`) and Ultralytics' (:mod:`fruitnet.engine.
-metrics`), first pair every detection with the labels of its group (image, or image × class),
-then lay the candidates out as one padded row per detection in rank order, so each rank step
-is one array operation over all images.
+Both matchers, COCO's (:mod:`fruitnet.evaluation.coco_eval`) and Ultralytics'
+(:mod:`fruitnet.evaluation.metrics`), first pair every detection with the labels of its group
+(image, or image × class), then lay the candidates out as one padded row per detection in rank
+order, so each rank step is one array operation over all images.
 """
 
 from __future__ import annotations

@@ -1,12 +1,13 @@
 """Detection metrics for the validator: COCO mAP (pycocotools-exact) and Ultralytics-style P/R/F1.
 
 :class:`DetectionMetrics` accumulates per-image predictions and labels and reports both families
-(REFERENCE §6):
+(pycocotools ``COCOeval`` and Ultralytics 8.4 ``ultralytics/utils/metrics.py``; see
+``docs/reference.md``, "Metrics"):
 
-- COCO (``map50_95``, ``map50``, ... and ``per_class``) from :mod:`fruitnet.evaluation.coco_eval`, so
-  the numbers equal pycocotools on the same boxes (areas from the boxes, no crowd). COCO keeps the
-  ``max_dets`` (default 100) best detections per image *and class*; the validator may keep 300 per
-  image after NMS, which the Ultralytics numbers use in full.
+- COCO (``map50_95``, ``map50``, ... and ``per_class``) from :mod:`fruitnet.evaluation.coco_eval`,
+  so the numbers equal pycocotools on the same boxes (areas from the boxes, no crowd). COCO keeps
+  the ``max_dets`` (default 100) best detections per image *and class*; the validator may keep 300
+  per image after NMS, which the Ultralytics numbers use in full.
 - Ultralytics 8.4 (``ul_*``): detections matched greedily in descending confidence to the best
   unclaimed same-class label (first on ties), AP by ``np.interp`` of the precision envelope at 101
   recall points and trapezoid integration, and P, R, F1 at the confidence that maximises the

@@ -1,9 +1,10 @@
 """Validation: run a detector over a validation loader and measure it with DetectionMetrics.
 
 Per batch: uint8 images → float ``/255`` → eval forward (decoded predictions) → NMS (conf 0.001,
-IoU 0.7, max_det 300: the mAP settings of REFERENCE §5) → boxes mapped back to original image
-pixels through each sample's ``ratio_pad`` → :class:`~fruitnet.evaluation.metrics.DetectionMetrics`,
-fed with the ground truth in the same original pixels.
+IoU 0.7, max_det 300: the validation settings of Ultralytics' ``default.yaml``) → boxes mapped
+back to original image pixels through each sample's ``ratio_pad`` →
+:class:`~fruitnet.evaluation.metrics.DetectionMetrics`, fed with the ground truth in the same
+original pixels.
 
 Example:
     >>> metrics = validate("runs/train/exp/weights/best.pt")  # doctest: +SKIP
@@ -28,20 +29,20 @@ from fruitnet.data.dataset import build_dataset
 from fruitnet.data.letterbox import scale_boxes
 from fruitnet.data.loader import build_dataloader, to_model_input
 from fruitnet.device import resolve_device
+from fruitnet.evaluation.metrics import DetectionMetrics
+from fruitnet.models.checkpoint import load_checkpoint, model_from_checkpoint
 from fruitnet.ops.nms import non_max_suppression
 
 PLOT_IMAGES = 16
 
 
 def fitness(metrics: Mapping[str, float]) -> float:
-    """Ultralytics' model fitness: ``0.1·mAP50 + 0.9·mAP50-95``."""
+    """Model fitness ``0.1·mAP50 + 0.9·mAP50-95`` (YOLOv5's; Ultralytics 8.4 ranks by mAP50-95)."""
     return 0.1 * float(metrics.get("map50", 0.0)) + 0.9 * float(metrics.get("map50_95", 0.0))
 
 
-def new_metrics(names: Mapping[int, str]):
+def new_metrics(names: Mapping[int, str]) -> DetectionMetrics:
     """A fresh :class:`DetectionMetrics` for these class names."""
-    from fruitnet.evaluation.metrics import DetectionMetrics
-
     return DetectionMetrics(dict(names))
 
 
@@ -143,8 +144,6 @@ class Validator:
 
 
 def _model_from(model_or_weights: nn.Module | str | Path, device: torch.device):
-    from fruitnet.models.checkpoint import load_checkpoint, model_from_checkpoint
-
     if isinstance(model_or_weights, nn.Module):
         return model_or_weights, None
     ckpt = load_checkpoint(model_or_weights)

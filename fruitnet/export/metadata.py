@@ -16,13 +16,12 @@ from typing import Any
 import onnx
 import torch.nn as nn
 
+from fruitnet import __version__
 from fruitnet.errors import ExportError
 
 
 def build_metadata(model: nn.Module, imgsz: tuple[int, int], **extra: Any) -> dict[str, str]:
     """The ``metadata_props`` strings written into an exported model."""
-    from fruitnet import __version__
-
     strides = [int(s) for s in model.stride.tolist()]
     meta = {
         "task": "detect",

@@ -1,4 +1,4 @@
-"""ONNX export of fruitnet detectors (REFERENCE §7).
+"""ONNX export of fruitnet detectors (Ultralytics-compatible names; see ``docs/reference.md``).
 
 The exported graph is the fused (Conv+BN folded) model in eval mode, traced with the TorchScript
 exporter (``torch.onnx.export(..., dynamo=False)``):
@@ -35,6 +35,7 @@ from fruitnet.config import fill_defaults
 from fruitnet.errors import ExportError
 from fruitnet.export.metadata import build_metadata, write_metadata
 from fruitnet.export.nms_graph import NMS_OUTPUT_FORMAT, NMSWrapper
+from fruitnet.export.quantize import convert_fp16, quantize_int8
 from fruitnet.heads.base import Head
 from fruitnet.models.checkpoint import is_model_config, load_model
 from fruitnet.models.model import DetectionModel
@@ -42,7 +43,6 @@ from fruitnet.models.model import DetectionModel
 DEFAULT_OPSET = 17
 INPUT_NAME = "images"
 OUTPUT_NAME = "output0"
-
 
 
 def _imgsz_pair(imgsz: int | tuple[int, int] | list[int], stride: int) -> tuple[int, int]:
@@ -204,8 +204,6 @@ def export(
     )  # fmt: skip
     if not (int8 or half):
         return out
-    from fruitnet.export.quantize import convert_fp16, quantize_int8
-
     if half:
         return convert_fp16(fp32, out)
     return quantize_int8(fp32, out, calib, n_images=calib_images)

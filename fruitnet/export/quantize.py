@@ -166,9 +166,9 @@ def quantize_int8(
         quant_pre_process(str(fp32), str(prepared), skip_symbolic_shape=True)
         proto = onnx.load(str(prepared))
         input_name = proto.graph.input[0].name
-        exclude = (decode_nodes(proto, head_branches(meta)) if keep_decode_float else []) + layer_nodes(
-            proto, tuple(float_layers)
-        )
+        exclude = (
+            decode_nodes(proto, head_branches(meta)) if keep_decode_float else []
+        ) + layer_nodes(proto, tuple(float_layers))
         quantize_static(
             str(prepared),
             str(out),

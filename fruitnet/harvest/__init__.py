@@ -3,8 +3,9 @@
 Files by concern: :mod:`camera` (intrinsics, back-projection, robust depth), :mod:`transforms`
 (hand-eye chains), :mod:`tracking` (IoU tracker, moving average), :mod:`edges` and
 :mod:`circlefit` (the image and geometry halves of the diameter method), :mod:`diameter`
-(seed 003), :mod:`occlusion` (seed 000), :mod:`perception` (active-perception rule, seed 000),
-:mod:`calyx` (pose and grasp points, seed 002), :mod:`ripeness` (seed 001), :mod:`pipeline`
+(Zhu et al., Biomimetics 2024), :mod:`occlusion` and :mod:`perception` (occlusion rate and
+active-perception rule, Zhang et al., Sensors 2026), :mod:`calyx` (pose and grasp points, Zhuang
+et al., Horticulturae 2026), :mod:`ripeness` (Mei et al., Agriculture 2025), :mod:`pipeline`
 (everything after a detector), :mod:`draw` and :mod:`analyze` (files in, json and previews out).
 
 Example:

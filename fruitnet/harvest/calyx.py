@@ -1,4 +1,6 @@
-"""Fruit pose from the calyx and the grasp points it implies (seed 002, §2.3).
+"""Fruit pose from the calyx and the grasp points it implies.
+
+Method of Zhuang et al., Horticulturae 2026 (YOLOv8s-ECC), Sect. 2.3.
 
 The pose vector runs from the calyx centre to the fruit centre; in the image its angle is
 ``atan2(dy, dx)`` in degrees with ``x`` right and ``y`` down (so +90° points down the image).

@@ -1,11 +1,11 @@
 """Circle fitting on 2-D points: vectorised RANSAC, sigmoid refinement and least squares.
 
-Seed 003 (§2.5) fits the apple contour with RANSAC over 3-point circle solves (1000 iterations,
-inlier ``|d - r| < ε``) and then refines with a sigmoid weight ``Y = 1 / (1 + e^{α(d - r)})``,
-keeping points with ``Y > 0.5``. Read literally that weight keeps every point *inside* the circle
-(``d < r``) however far from the contour it lies, so fruitnet applies it to the residual
-magnitude, which is what the text describes ("assigns different weights to fitting points and
-outliers"):
+Zhu et al. (Biomimetics 2024, YOLOv5-RACF, Sect. 2.5) fit the apple contour with RANSAC over
+3-point circle solves (1000 iterations, inlier ``|d - r| < ε``) and then refine with a sigmoid
+weight ``Y = 1 / (1 + e^{α(d - r)})``, keeping points with ``Y > 0.5``. Read literally that
+weight keeps every point *inside* the circle (``d < r``) however far from the contour it lies, so
+fruitnet applies it to the residual magnitude, which is what the text describes ("assigns
+different weights to fitting points and outliers"):
 
     Y_i = 1 / (1 + exp(α · (|d_i - r| - ε)))
 
@@ -52,7 +52,7 @@ def circumcircles(
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Circles through point triples ``[H, 2]`` each, solved in closed form for all at once.
 
-    Equivalent to the seed's ``A X = B`` with ``A = [x y 1]``, ``B = x² + y²``.
+    Equivalent to Zhu et al.'s (Biomimetics 2024) ``A X = B`` with ``A = [x y 1]``, ``B = x² + y²``.
 
     Returns:
         ``centers [H, 2]``, ``radii [H]`` and a bool ``ok [H]`` (False for collinear triples).

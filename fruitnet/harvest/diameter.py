@@ -1,14 +1,14 @@
-"""Fruit diameter from a detection box (seed 003, §2.5: "YOLOv5-RACF").
+"""Fruit diameter from a detection box (Zhu et al., Biomimetics 2024, Sect. 2.5: "YOLOv5-RACF").
 
 Pipeline: ROI (box plus a margin) → channel(s) (Lab L*, a*, b* pooled by default; grey as in the
-seed on request) → CLAHE → Gaussian blur → Canny → edge points (:mod:`fruitnet.harvest.edges`) →
+paper on request) → CLAHE → Gaussian blur → Canny → edge points (:mod:`fruitnet.harvest.edges`) →
 vectorised RANSAC circle → sigmoid-weighted refinement → least-squares refit
 (:mod:`fruitnet.harvest.circlefit`). With ``source="mask"`` and a fruit mask, the mask's contour
 replaces the image edges (outward normals, and the mask must lie inside the circle).
 
 Millimetres: ``D_mm = D_px · Z_c / f`` with ``f`` the mean focal length and ``Z_c`` the depth of
 the fruit *centre*. A depth camera sees the surface, which on the line of sight through the centre
-is ``R = D/2`` nearer than the centre; using the surface depth (as the seed does) under-reports the
+is ``R = D/2`` nearer than the centre; using the surface depth (as the paper does) under-reports the
 diameter by ``D / (2 Z)`` (about 8 % for an 80 mm apple at 0.5 m). With the sphere model every
 valid depth pixel at normalised radius ``ρ = |p - c| / r`` inside the fitted circle gives its own
 estimate (orthographic approximation: surface ``Z = Z_c - R √(1 - ρ²)`` and ``R = r Z_c / f``):
@@ -16,7 +16,7 @@ estimate (orthographic approximation: surface ``Z = Z_c - R √(1 - ρ²)`` and 
     Z_c = Z(p) / (1 - (r / f) · √(1 - ρ²))
 
 and fruitnet takes their median over ``ρ < depth_radius`` (robust to holes and to leaves in
-front). ``depth_reference="surface"`` keeps the seed's behaviour (median surface depth).
+front). ``depth_reference="surface"`` keeps the paper's behaviour (median surface depth).
 """
 
 from __future__ import annotations
@@ -46,7 +46,7 @@ class DiameterParams:
     Attributes:
         margin: ROI margin around the box, as a fraction of the box side.
         edges: Edge-extraction parameters.
-        iterations: RANSAC hypotheses (seed: 1000).
+        iterations: RANSAC hypotheses (Zhu et al., Biomimetics 2024: 1000).
         epsilon: RANSAC inlier band in pixels (``|d - r| < ε``), also the sigmoid's ``ε``.
         alpha: Sigmoid steepness ``α`` per pixel.
         refine_rounds: Sigmoid re-weighting rounds.
@@ -58,7 +58,7 @@ class DiameterParams:
         max_score_points: Points used to score hypotheses (all are used for the refit).
         center_slack: Circle centres may lie this fraction of the box side outside the box.
         seed: RNG seed (fixed for reproducible results).
-        source: ``"edges"`` (image edges, seed 003) or ``"mask"`` (the contour of the fruit
+        source: ``"edges"`` (image edges, as Zhu et al.) or ``"mask"`` (the contour of the fruit
             mask when one is passed; its occluder boundaries are rejected by RANSAC like any
             other outlier).
         mask_outside: With ``source="mask"``, the largest fraction of the mask contour allowed
@@ -66,7 +66,7 @@ class DiameterParams:
         mask_radius_max: ``radius_range`` upper bound for mask contours.
         mask_center_slack: ``center_slack`` for mask contours.
         mask_min_inlier_ratio: ``min_inlier_ratio`` for mask contours.
-        depth_reference: ``"centre"`` (sphere-corrected, default) or ``"surface"`` (seed).
+        depth_reference: ``"centre"`` (sphere-corrected, default) or ``"surface"`` (Zhu et al.).
         depth_radius: Normalised radius of the disc whose depths are used.
         min_depth_pixels: Fewest valid depth pixels needed for a millimetre value.
     """

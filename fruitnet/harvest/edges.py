@@ -1,14 +1,14 @@
 """Edge points of a fruit ROI: channel choice → CLAHE → Gaussian blur → Canny → sub-pixel points.
 
-This is the image half of seed 003's diameter method (§2.5). Two additions over the seed, both
-switchable. The channel: the seed uses grey, but red fruit and green leaves have almost the same
-luminance, so the default ``"multi"`` runs the chain on each of three opponent channels (grey,
-red-green, yellow-blue: :func:`opponent_channels`) and pools their edge points (on the synthetic
-orchard this cuts the median diameter error of grey alone by about 3x);
-``"auto"`` instead picks the one channel of grey / a* / b* that best separates the box centre from
-its border. And sub-pixel edge positions (parabolic peak of the gradient magnitude along the
-gradient), which remove the half-pixel quantisation of Canny. Canny's thresholds default to a
-percentile of the ROI's own gradient magnitudes, so they adapt to contrast.
+This is the image half of the diameter method of Zhu et al. (Biomimetics 2024, YOLOv5-RACF,
+Sect. 2.5). Two additions over the paper, both switchable. The channel: the paper uses grey, but
+red fruit and green leaves have almost the same luminance, so the default ``"multi"`` runs the
+chain on each of three opponent channels (grey, red-green, yellow-blue: :func:`opponent_channels`)
+and pools their edge points (on the synthetic orchard this cuts the median diameter error of grey
+alone by about 3x); ``"auto"`` instead picks the one channel of grey / a* / b* that best separates
+the box centre from its border. And sub-pixel edge positions (parabolic peak of the gradient
+magnitude along the gradient), which remove the half-pixel quantisation of Canny. Canny's
+thresholds default to a percentile of the ROI's own gradient magnitudes, so they adapt to contrast.
 """
 
 from __future__ import annotations
@@ -36,7 +36,7 @@ class EdgeParams:
 
     Attributes:
         channel: ``"multi"`` (grey and two colour-opponent channels pooled), ``"gray"``
-            (seed 003), ``"lab_a"``, ``"lab_b"`` or ``"auto"`` (the best single one of those).
+            (Zhu et al.), ``"lab_a"``, ``"lab_b"`` or ``"auto"`` (the best single one of those).
         clahe_clip: CLAHE clip limit.
         clahe_tiles: CLAHE tile grid (per side).
         blur_kernel: Gaussian kernel size (odd).

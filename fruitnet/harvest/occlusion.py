@@ -1,4 +1,4 @@
-"""Occlusion rate of a detected fruit (seed 000, §2.1.2) and calibration of its fusion weights.
+"""Occlusion rate of a fruit (Zhang et al., Sensors 2026, Sect. 2.1.2) and its fusion weights.
 
 Both estimates compare what is visible with a *reference disc*, the fruit's full (amodal) extent:
 one passed in, else the circle :func:`fruitnet.harvest.diameter.estimate_diameter` fits on the
@@ -6,25 +6,25 @@ mask contour (when a mask is given) or on the image edges, or, when no circle ca
 minimum enclosing circle of the fruit pixels. Disc pixels are those of the image whose centres
 lie inside the circle.
 
-Colour estimate (seed eq. 1, ``ρ = min(1, 1 - k P_f / P_circle + α_r1)``): ``P_f`` is the number
-of fruit-coloured disc pixels (HSV inside ``hue_ranges`` with ``S, V`` in range; OpenCV hue is
-0..180), ``P_circle`` the disc's pixel count::
+Colour estimate (the paper's eq. 1, ``ρ = min(1, 1 - k P_f / P_circle + α_r1)``): ``P_f`` is the
+number of fruit-coloured disc pixels (HSV inside ``hue_ranges`` with ``S, V`` in range; OpenCV hue
+is 0..180), ``P_circle`` the disc's pixel count::
 
     ρ_colour = clip(1 - k · P_f / P_circle + α_r1, 0, 1)
 
-Mask estimate (seed eq. 2, ``ρ = p0 / (p0 + p1) + α_r2``): ``p1`` counts disc pixels inside the
-instance mask, ``p0`` disc pixels outside it. The seed's deviation factor starts at 0.1, falls as
-ρ grows and turns negative above a threshold; fruitnet reads it as linear in ρ::
+Mask estimate (the paper's eq. 2, ``ρ = p0 / (p0 + p1) + α_r2``): ``p1`` counts disc pixels inside
+the instance mask, ``p0`` disc pixels outside it. The paper's deviation factor starts at 0.1, falls
+as ρ grows and turns negative above a threshold; fruitnet reads it as linear in ρ::
 
     ρ_raw  = p0 / (p0 + p1)
-    ρ_mask = clip(ρ_raw + α_r2 · (pivot - ρ_raw), 0, 1)      (seed: α_r2 = 0.1, pivot = 0.6)
+    ρ_mask = clip(ρ_raw + α_r2 · (pivot - ρ_raw), 0, 1)      (paper: α_r2 = 0.1, pivot = 0.6)
 
-The seed counts against the box, whose corners are never fruit, and leans on ``α_r2`` to correct
+The paper counts against the box, whose corners are never fruit, and leans on ``α_r2`` to correct
 the result; counting against the disc makes ``ρ_raw`` the occlusion rate itself, so the default
-here is ``α_r2 = 0`` (set 0.1 for the seed's behaviour). Each estimate and the fused value
-below ``negligible`` (6 %) become ``negligible_value`` (0.1 %), as in the seed. Fused:
+here is ``α_r2 = 0`` (set 0.1 for the paper's behaviour). Each estimate and the fused value
+below ``negligible`` (6 %) become ``negligible_value`` (0.1 %), as in the paper. Fused:
 ``w_c ρ_colour + w_m ρ_mask`` (0.6 / 0.4), or whichever estimate exists;
-:func:`calibrate_occlusion` grid-searches ``w_c`` like the seed.
+:func:`calibrate_occlusion` grid-searches ``w_c`` like the paper.
 """
 
 from __future__ import annotations
@@ -62,8 +62,8 @@ class OcclusionParams:
         v_range: Value interval.
         k: Colour correction coefficient ``k``.
         alpha_r1: Colour correction offset ``α_r1``.
-        alpha_r2: Mask deviation factor ``α_r2`` at ρ = 0 (seed: 0.1).
-        pivot: Occlusion rate at which the mask deviation factor changes sign (seed: 0.6).
+        alpha_r2: Mask deviation factor ``α_r2`` at ρ = 0 (Zhang et al.: 0.1).
+        pivot: Occlusion rate at which the mask deviation factor changes sign (Zhang et al.: 0.6).
         weights: Fusion weights ``(w_colour, w_mask)``.
         negligible: Estimates below this are set to ``negligible_value``.
         negligible_value: See ``negligible``.
@@ -282,7 +282,7 @@ def calibrate_occlusion(
     step: float = 0.1,
     params: OcclusionParams | None = None,
 ) -> OcclusionCalibration:
-    """Grid-search the fusion weights ``w_c : w_m`` from 0.1:0.9 to 0.9:0.1 (seed 000).
+    """Grid-search the fusion weights ``w_c : w_m`` from 0.1:0.9 to 0.9:0.1 (as Zhang et al. do).
 
     Args:
         samples: ``(colour, mask, true_rate)`` triples; the two estimates must both be present.

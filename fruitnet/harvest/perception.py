@@ -1,7 +1,7 @@
-"""Active-perception decision rule (seed 000, §2.1.1).
+"""Active-perception decision rule (Zhang et al., Sensors 2026, Sect. 2.1.1).
 
 At a viewpoint the robot knows the detector confidence ``C`` and the occlusion rate ``ρ``. The
-seed starts exploring (moving the camera to a better view) when ``C < 0.6`` or ``ρ > 0.4``, and
+paper starts exploring (moving the camera to a better view) when ``C < 0.6`` or ``ρ > 0.4``, and
 while exploring stops the arm as soon as ``C ≥ 0.8``. Outside exploration a view that passes both
 tests is good enough to harvest from.
 """
@@ -24,7 +24,7 @@ class Action(str, Enum):
 
 @dataclass
 class PerceptionParams:
-    """Thresholds of :func:`decide` (seed 000 values).
+    """Thresholds of :func:`decide` (the values of Zhang et al., Sensors 2026).
 
     Attributes:
         explore_confidence: Explore when the confidence is below this.
@@ -60,7 +60,7 @@ def decide(
     exploring: bool = False,
     params: PerceptionParams | None = None,
 ) -> Decision:
-    """Apply the seed's rule to one fruit.
+    """Apply the rule of Zhang et al. (Sensors 2026) to one fruit.
 
     Args:
         confidence: Detector confidence in ``[0, 1]``.

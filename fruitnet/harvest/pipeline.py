@@ -125,15 +125,15 @@ class HarvestPipeline:
 
     Args:
         detector: An object with ``.predict(image) -> Detections`` or a callable returning
-            :class:`~fruitnet.structures.detections.Detections`. Frames are RGB; a ``predict`` with a
-            ``bgr`` keyword (fruitnet's torch ``Predictor``) is called with ``bgr=False``.
+            :class:`~fruitnet.structures.detections.Detections`. Frames are RGB; a ``predict``
+            with a ``bgr`` keyword (fruitnet's torch ``Predictor``) is called with ``bgr=False``.
         camera: Intrinsics, or a path to a camera file (needed for mm and 3-D outputs).
         steps: Subset of :data:`STEPS` to run (default: all).
         hand_eye: Camera mounting, for base-frame outputs.
         calyx: Predicate on a class name marking calyx classes (default: name contains
             "calyx" or "sepal"); those detections are matched to fruits, not reported.
         track: Link fruits across frames with an IoU tracker and average their 3-D position
-            and diameter over ``window`` frames (seed 003: 10).
+            and diameter over ``window`` frames (Zhu et al., Biomimetics 2024: 10).
         window: Moving-average window.
         max_missed: Frames a track survives without a detection.
         diameter: Diameter parameters.

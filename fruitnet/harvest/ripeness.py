@@ -1,6 +1,6 @@
-"""Fruit ripeness from colour (seed 001, §5.1) or from the detector's class names.
+"""Fruit ripeness from colour (Mei et al., Agriculture 2025, Sect. 5.1) or from class names.
 
-Colour: seed 001 labels a fruit ripe when its mean red value exceeds 128. fruitnet also gives a
+Colour: Mei et al. label a fruit ripe when its mean red value exceeds 128. fruitnet also gives a
 hue score in ``[0, 1]``: the circular mean hue of the fruit's saturated pixels (OpenCV hue, 0..180,
 doubled to degrees) mapped linearly from green (``unripe_hue``, score 0) to red (hue 0, score 1),
 so orange/yellow land in between. Fruit pixels are the mask when given, otherwise the ellipse
@@ -28,7 +28,7 @@ class RipenessParams:
     """Parameters of :func:`colour_ripeness`.
 
     Attributes:
-        red_threshold: Mean R above which the fruit is ripe (seed 001: 128).
+        red_threshold: Mean R above which the fruit is ripe (Mei et al., Agriculture 2025: 128).
         unripe_hue: OpenCV hue scoring 0 (60 = green).
         inner: Scale of the box-inscribed ellipse used without a mask.
         min_saturation: Pixels below this saturation are ignored for the hue score.
@@ -50,7 +50,7 @@ class RipenessResult:
 
     Attributes:
         mean_rgb: Mean ``(R, G, B)`` of the fruit pixels.
-        ripe_red_rule: ``mean R > red_threshold`` (seed 001).
+        ripe_red_rule: ``mean R > red_threshold`` (Mei et al., Agriculture 2025).
         hue_score: Hue score in ``[0, 1]`` (1 = red), ``None`` without saturated pixels.
         class_score: 1 / 0 from a ripe / unripe class name, ``None`` otherwise.
         score: ``class_score`` when available, else ``hue_score``.

@@ -1,9 +1,10 @@
-"""A small IoU tracker and the per-fruit N-frame moving average of seed 003 (§2.4).
+"""A small IoU tracker and the per-fruit N-frame moving average (Zhu et al., Biomimetics 2024).
 
-Seed 003 averages each apple's 3-D position over the last 10 frames. To know which measurements
-belong to the same fruit across frames, :class:`IoUTracker` links boxes frame to frame by
-intersection-over-union (optimal assignment with ``scipy.optimize.linear_sum_assignment``, or
-greedy), and :class:`MovingAverage` keeps the last ``window`` values per track id.
+Zhu et al. (YOLOv5-RACF, Sect. 2.4) average each apple's 3-D position over the last 10 frames.
+To know which measurements belong to the same fruit across frames, :class:`IoUTracker` links boxes
+frame to frame by intersection-over-union (optimal assignment with
+``scipy.optimize.linear_sum_assignment``, or greedy), and :class:`MovingAverage` keeps the last
+``window`` values per track id.
 """
 
 from __future__ import annotations
@@ -117,7 +118,7 @@ class IoUTracker:
 
 
 class MovingAverage:
-    """Mean of the last ``window`` values per key (seed 003: 10 frames).
+    """Mean of the last ``window`` values per key (Zhu et al., Biomimetics 2024: 10 frames).
 
     NaN entries in a value are ignored component-wise, so a frame without depth does not poison
     the 3-D average.

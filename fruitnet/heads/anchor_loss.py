@@ -1,7 +1,7 @@
 """The YOLOv5 loss for the anchor-based head: shape-matched anchors, CIoU, IoU objectness.
 
-Reference: YOLOv5 (Jocher 2020, Ultralytics, v7.0 ``utils/loss.py`` and the gain scaling of
-``train.py``). REFERENCE §4 "v5".
+Reference: YOLOv5 (Jocher 2020, Ultralytics, v7.0 ``utils/loss.py`` ``ComputeLoss`` and the gain
+scaling of ``train.py``); summarised in ``docs/reference.md``, "Losses".
 """
 
 from __future__ import annotations

@@ -1,7 +1,6 @@
 """The original anchor-based YOLOv5 detection head.
 
-Reference: YOLOv5 (Jocher 2020, Ultralytics, v7.0 ``models/yolo.py`` Detect). REFERENCE §3
-"Original YOLOv5 Detect".
+Reference: YOLOv5 (Jocher 2020, Ultralytics, v7.0 ``models/yolo.py`` ``Detect``).
 """
 
 from __future__ import annotations
@@ -13,6 +12,7 @@ from typing import Any
 import torch
 import torch.nn as nn
 
+from fruitnet.heads.anchor_loss import AnchorLoss
 from fruitnet.heads.base import Head, is_exporting
 from fruitnet.ops.boxes import xywh2xyxy
 from fruitnet.registry import register
@@ -173,8 +173,6 @@ class AnchorDetect(Head):
                 ``cls`` (0.5) (scaled inside by 3/nl, (imgsz/640)², nc/80 as in YOLOv5's train.py),
                 ``anchor_t`` (4.0) and ``imgsz`` (640). Other keys are ignored.
         """
-        from fruitnet.heads.anchor_loss import AnchorLoss
-
         return AnchorLoss.from_head(self, hyp)
 
     @classmethod

@@ -1,7 +1,8 @@
 """Task-aligned label assignment for the anchor-free YOLOv8 loss.
 
 Reference: TOOD task-aligned assignment (Feng et al., ICCV 2021), as configured by YOLOv8
-(Jocher et al. 2023, Ultralytics): topk 10, α 0.5, β 6.0. REFERENCE §4 "v8".
+(Jocher et al. 2023, Ultralytics ``ultralytics/utils/tal.py`` ``TaskAlignedAssigner``): topk 10,
+α 0.5, β 6.0.
 """
 
 from __future__ import annotations

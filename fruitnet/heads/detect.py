@@ -1,7 +1,7 @@
 """Anchor-free, decoupled YOLOv8/YOLO11 detection head with DFL box regression.
 
 Reference: YOLOv8 (Jocher et al. 2023, Ultralytics); box distributions from GFL/DFL (Li et al.,
-NeurIPS 2020). REFERENCE §3 "Detect".
+NeurIPS 2020); as Ultralytics' ``ultralytics/nn/modules/head.py`` ``Detect``.
 """
 
 from __future__ import annotations
@@ -15,6 +15,7 @@ import torch.nn as nn
 
 from fruitnet.backbones.conv import Conv, DWConv
 from fruitnet.heads.base import Head, is_exporting
+from fruitnet.heads.detect_loss import DetectionLoss
 from fruitnet.heads.dfl import DFL, ExportDFL
 from fruitnet.ops.boxes import dist2bbox, make_anchors, xywh2xyxy
 from fruitnet.registry import register
@@ -159,8 +160,6 @@ class Detect(Head):
             hyp: Optional overrides: gains ``box`` (7.5), ``cls`` (0.5), ``dfl`` (1.5); assigner
                 ``tal_topk`` (10). Other keys are ignored, so a full training config may be passed.
         """
-        from fruitnet.heads.detect_loss import DetectionLoss
-
         return DetectionLoss.from_head(self, hyp)
 
     @classmethod

@@ -1,7 +1,8 @@
 """The YOLOv8 detection loss: task-aligned assignment, BCE classes, CIoU boxes and DFL.
 
 References: YOLOv8 (Jocher et al. 2023, Ultralytics); DFL from GFL (Li et al., NeurIPS 2020);
-task-aligned assignment from TOOD (Feng et al., ICCV 2021). REFERENCE §4 "v8".
+task-aligned assignment from TOOD (Feng et al., ICCV 2021); as Ultralytics'
+``ultralytics/utils/loss.py`` ``v8DetectionLoss``.
 """
 
 from __future__ import annotations

@@ -22,11 +22,11 @@ from fruitnet.data.images import read_image
 from fruitnet.data.letterbox import letterbox, scale_boxes
 from fruitnet.device import resolve_device
 from fruitnet.errors import ImageError, PredictError
+from fruitnet.models.checkpoint import load_checkpoint, model_from_checkpoint
 from fruitnet.ops.nms import non_max_suppression
 from fruitnet.structures.detections import Detections
 
 ImageInput = Union[str, os.PathLike, np.ndarray]  # noqa: UP007 (a runtime alias)
-
 
 
 class Predictor:
@@ -108,8 +108,8 @@ class Predictor:
                 correctly.
 
         Returns:
-            One :class:`~fruitnet.structures.detections.Detections` per image, boxes ``x1, y1, x2, y2``
-            in that image's original pixels.
+            One :class:`~fruitnet.structures.detections.Detections` per image, boxes
+            ``x1, y1, x2, y2`` in that image's original pixels.
         """
         rgb = [self._to_rgb(im, bgr) for im in images]
         if not rgb:
@@ -166,8 +166,6 @@ def load(
     Raises:
         CheckpointError: The file is not a fruitnet checkpoint.
     """
-    from fruitnet.models.checkpoint import load_checkpoint, model_from_checkpoint
-
     ckpt = load_checkpoint(weights)
     model = model_from_checkpoint(ckpt).fuse()
     size = imgsz or int(ckpt.get("imgsz") or 640)

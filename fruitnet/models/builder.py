@@ -6,7 +6,8 @@ YOLOv5 ``depth_multiple`` / ``width_multiple``), and ``backbone`` + ``head`` lis
 or a mapping of keyword arguments. How a row's channels are inferred is decided by the
 registry metadata of its module (:mod:`fruitnet.registry`), never by the builder knowing the class.
 
-Rules (REFERENCE §2): output channels of channel-scaled blocks are
+Rules (those of Ultralytics' ``parse_model`` in ``ultralytics/nn/tasks.py``; see
+``docs/reference.md``): output channels of channel-scaled blocks are
 ``ceil(min(c, max_channels) * width / 8) * 8``; repeats are ``max(round(n * depth), 1)`` when
 ``n > 1``; repeat-aware blocks receive ``n`` as their third argument, other modules are stacked.
 Strings in ``args`` that name a top-level key (``nc``, ``anchors``) take its value; ``"None"`` is
@@ -26,6 +27,7 @@ from typing import Any
 import torch.nn as nn
 
 from fruitnet import attention, backbones, heads, necks, registry  # noqa: F401  (registers them)
+from fruitnet.backbones.conv import Conv
 from fruitnet.config import load_yaml, resolve_config
 from fruitnet.errors import ModelConfigError
 from fruitnet.models.model import DetectionModel
@@ -39,7 +41,6 @@ ACTIVATIONS = {
     "GELU": nn.GELU,
     "Mish": nn.Mish,
 }
-
 
 
 def make_divisible(value: float, divisor: int = 8) -> int:
@@ -224,8 +225,6 @@ def _apply_activation(model: nn.Module, spec: Any, source: str) -> None:
         raise ModelConfigError(
             f"{source}: activation {spec!r} is not supported; use one of {', '.join(ACTIVATIONS)}"
         )
-    from fruitnet.backbones.conv import Conv
-
     for module in model.modules():
         if isinstance(module, Conv) and isinstance(module.act, nn.SiLU):
             module.act = ACTIVATIONS[name]()
@@ -252,7 +251,7 @@ def build_model(
         verbose: Print the per-layer table.
 
     Returns:
-        A :class:`~fruitnet.models.model.DetectionModel` with ``stride``, ``names`` and ``yaml`` set.
+        A :class:`~fruitnet.models.model.DetectionModel` (``stride``, ``names``, ``yaml`` set).
 
     Raises:
         ModelConfigError: For unknown modules/arguments, bad rows or ``from`` indices.
@@ -269,7 +268,9 @@ def build_model(
     data.setdefault("nc", 80)
     data["ch"] = in_channels
     # An explicit scale wins, then the YAML's own ``scale:``, then the one in the file name.
-    scale, depth, width, max_ch = _select_scale(data, source, scale or data.get("scale") or name_scale)
+    scale, depth, width, max_ch = _select_scale(
+        data, source, scale or data.get("scale") or name_scale
+    )
     data["scale"] = scale
     top = {k: v for k, v in data.items()}
     builder = _RowBuilder(source, scale, width, max_ch)

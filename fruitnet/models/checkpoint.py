@@ -25,17 +25,16 @@ from typing import Any
 import torch
 import torch.nn as nn
 
+from fruitnet import __version__
 from fruitnet.errors import CheckpointError
+from fruitnet.models.builder import build_model
 
 FORMAT = "fruitnet-checkpoint"
 VERSION = 1
 
 
-
 def save_checkpoint(path: str | Path, payload: dict[str, Any]) -> Path:
     """Atomically write ``payload`` (plus format/version/date fields) to ``path``."""
-    from fruitnet import __version__
-
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     data = {
@@ -89,12 +88,10 @@ def load_checkpoint(path: str | Path, map_location: str | torch.device = "cpu") 
 
 
 def model_from_checkpoint(data: dict[str, Any] | str | Path, use_ema: bool = True):
-    """Rebuild the :class:`~fruitnet.models.model.DetectionModel` a checkpoint describes, weights loaded.
+    """The :class:`~fruitnet.models.model.DetectionModel` a checkpoint describes, weights loaded.
 
     The EMA weights are used when present and ``use_ema`` is true (what validation reported).
     """
-    from fruitnet.models.builder import build_model
-
     if not isinstance(data, dict):
         data = load_checkpoint(data)
     names = {int(k): v for k, v in data["names"].items()}
@@ -142,8 +139,6 @@ def load_model(source: str | Path, nc: int | None = None) -> LoadedModel:
         CheckpointError: Missing file or a file that is not a fruitnet checkpoint.
         ModelConfigError: A model YAML that cannot be built.
     """
-    from fruitnet.models.builder import build_model
-
     if is_model_config(source):
         return LoadedModel(build_model(str(source), nc=nc).eval(), str(source), False)
     data = load_checkpoint(source)

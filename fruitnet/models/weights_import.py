@@ -32,6 +32,8 @@ from typing import Any
 import torch
 
 from fruitnet.errors import ImportWeightsError, UnsafeCheckpointError
+from fruitnet.models.builder import build_model
+from fruitnet.models.checkpoint import save_checkpoint
 
 STORAGE_DTYPES = {
     "FloatStorage": torch.float32, "HalfStorage": torch.float16, "DoubleStorage": torch.float64,
@@ -52,8 +54,6 @@ INERT_FUNCTIONS = {  # data constructors recorded as placeholders (never called)
     ("numpy.core.multiarray", "_reconstruct"), ("numpy._core.multiarray", "_reconstruct"),
     ("numpy.core.multiarray", "scalar"), ("numpy._core.multiarray", "scalar"),
 }  # fmt: skip
-
-
 
 
 class Inert:
@@ -327,9 +327,6 @@ def import_weights(
         UnsafeCheckpointError, ImportWeightsError: See :func:`read_checkpoint`; also when too few
             tensors match (wrong config).
     """
-    from fruitnet.models.builder import build_model
-    from fruitnet.models.checkpoint import save_checkpoint
-
     state, attrs = find_model(read_checkpoint(src))
     names = attrs.get("names")
     if isinstance(names, (list, tuple)):

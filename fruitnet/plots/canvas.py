@@ -1,4 +1,4 @@
-"""Figures on matplotlib's Agg canvas: no display and no global backend change (``pyplot`` unused)."""
+"""Figures on matplotlib's Agg canvas: no display, no global backend change, no ``pyplot``."""
 
 from __future__ import annotations
 

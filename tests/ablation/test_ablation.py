@@ -12,9 +12,9 @@ import fruitnet
 from fruitnet.ablation.patch import PatchError, apply_patches
 from fruitnet.ablation.runner import dry_run_commands, run_ablation
 from fruitnet.ablation.spec import Variant, expand, load_ablation, variant_model_yaml
-from fruitnet.errors import AblationError
 from fruitnet.ablation.table import aggregate, to_markdown
 from fruitnet.ablation.trial import check_settings, trial_settings
+from fruitnet.errors import AblationError
 from fruitnet.models.builder import load_model_yaml
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -109,7 +109,7 @@ def test_shipped_ablations_run_without_training(tmp_path):
         "+SE": 3_019_507,
         "+C2f-FasterBlock": 2_305_843,
         "+C2f-FasterBlock+SE": 2_314_307,
-    }  # fmt: skip (nc=1, REFERENCE §1)
+    }  # fmt: skip (nc=1, Ultralytics 8.4.190 counts)
     table = (tmp_path / "fs" / "results.md").read_text()
     assert table.splitlines()[0].startswith("| Network | C2f-FasterBlock | SE | Weights (MB)")
     assert "| +C2f-FasterBlock+SE | ✓ | ✓ |" in table and "2,314,307" in table

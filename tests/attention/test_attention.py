@@ -1,4 +1,4 @@
-"""Attention modules against their papers (REFERENCE §3) and the §1 module oracles."""
+"""Attention modules against their papers and the parameter counts of their reference models."""
 
 from __future__ import annotations
 
@@ -129,12 +129,12 @@ def _resnet50_with(make: type[nn.Module]) -> nn.Module:
 
 
 def test_se_resnet50_oracle() -> None:
-    assert n_params(_resnet50_with(SE)) == 28_088_024  # REFERENCE §1, FC with bias
+    assert n_params(_resnet50_with(SE)) == 28_088_024  # SE-ResNet-50 of Hu et al., FC with bias
 
 
 def test_cbam_resnet50_oracle() -> None:
     model = _resnet50_with(CBAM).eval()
-    assert n_params(model) == 28_089_624  # REFERENCE §1
+    assert n_params(model) == 28_089_624  # CBAM-ResNet-50 of Woo et al.
     with torch.no_grad():
         assert model(torch.randn(1, 3, 64, 96)).shape == (1, 1000)
 
@@ -149,6 +149,6 @@ def test_mobilenetv2_coordatt_oracle() -> None:
             pw, dw, project, bn = block.conv
             hidden = project.in_channels
             block.conv = nn.Sequential(pw, dw, CoordAtt(hidden), project, bn)
-    assert n_params(model) == 3_950_648  # REFERENCE §1
+    assert n_params(model) == 3_950_648  # MobileNetV2 + CA of Hou et al.
     with torch.no_grad():
         assert model.eval()(torch.randn(1, 3, 64, 96)).shape == (1, 1000)

@@ -1,4 +1,4 @@
-"""Feature blocks against REFERENCE §3 and, where installed, Ultralytics 8.4.190 as an oracle."""
+"""Feature blocks against Ultralytics' ``nn/modules/block.py`` (8.4.190 as oracle if installed)."""
 
 from __future__ import annotations
 
@@ -201,7 +201,7 @@ def test_c2f_faster_ignores_shortcut_and_is_deterministic_in_eval() -> None:
     [(80, 2_452_000), pytest.param(1, 2_305_843, marks=pytest.mark.slow)],
 )
 def test_yolov8n_with_c2f_faster_matches_reference_count(nc: int, expected: int) -> None:
-    """REFERENCE §1: yolov8n with every C2f → C2f-Faster; the rest of the graph is Ultralytics'."""
+    """Ultralytics 8.4.190 count: yolov8n with every C2f → C2f-Faster; the rest is Ultralytics'."""
     tasks = pytest.importorskip("ultralytics.nn.tasks")
     block = pytest.importorskip("ultralytics.nn.modules.block")
     model = tasks.DetectionModel("yolov8n.yaml", nc=nc, verbose=False)

@@ -56,7 +56,9 @@ def test_expected_errors_are_one_line_and_debug_shows_the_traceback(tmp_path):
     command = [sys.executable, "-m", "fruitnet", "info", str(bad)]
     plain = subprocess.run(command, capture_output=True, text=True, timeout=300)
     assert plain.returncode == 2
-    assert plain.stderr.strip() == f"error: {bad}: layer 0: unknown module 'SPFF'; did you mean SPPF?"
+    assert (
+        plain.stderr.strip() == f"error: {bad}: layer 0: unknown module 'SPFF'; did you mean SPPF?"
+    )
     debug = subprocess.run(command, capture_output=True, text=True, timeout=300,
                            env={**os.environ, "FRUITNET_DEBUG": "1"})  # fmt: skip
     assert debug.returncode != 0 and "Traceback" in debug.stderr

@@ -1,4 +1,4 @@
-"""fruitnet.evaluation.coco_eval against pycocotools, hand-checked cases, errors and tools/val.py."""
+"""The COCO evaluator against pycocotools, hand-checked cases, errors and `fruitnet val`."""
 
 from __future__ import annotations
 

@@ -233,8 +233,9 @@ def test_nms_export_matches_torch_predictor_on_trained_model(tmp_path, trained_w
     image = np.ascontiguousarray(image[:, :400])
     conf = 0.01  # a short schedule scores low; enough boxes to compare either way
     predictor = fruitnet.load(trained_weights, conf=conf)
-    onnx_path = fruitnet.export.onnx_export.export(trained_weights, out=tmp_path / "t.onnx", nms=True,
-                                              conf=conf)  # fmt: skip
+    onnx_path = fruitnet.export.export(
+        trained_weights, out=tmp_path / "t.onnx", nms=True, conf=conf
+    )
     want = predictor.predict(image, bgr=False)
     got = OnnxDetector(onnx_path, conf=conf).predict(image, bgr=False)
     print(f"{trained_weights}: {len(want)} torch / {len(got)} onnx detections")
@@ -301,8 +302,8 @@ def test_int8_quantisation_keeps_decode_in_float(tmp_path):
     b = _session(tmp_path / "q.fp32.onnx").run(None, {"images": x})[0]
     assert a.shape == b.shape and np.isfinite(a).all()
     # the report tools/export.py --int8 --data prints: timed side by side, validated on val
-    from fruitnet.data import generate_dataset
     from fruitnet.benchmark.int8 import int8_report
+    from fruitnet.data import generate_dataset
 
     data = generate_dataset(tmp_path / "ds", train=2, val=3, imgsz=160, workers=0)
     r = int8_report(tmp_path / "q.fp32.onnx", path, data=data, runs=3, threads=1)

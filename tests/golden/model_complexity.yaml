@@ -1,5 +1,7 @@
-# Parameter and GFLOPs oracles (REFERENCE §1: Ultralytics 8.4.190 / yolov5 7.0.14, unfused, 640x640).
-# gflops are thop-convention (2 x MACs over the whole model); fruitnet's flop_counter must be within 2 %.
+# Parameter and GFLOPs oracles: counts measured with Ultralytics 8.4.190 / yolov5 7.0.14 (unfused,
+# 640x640); see docs/reference.md, "Parameter and GFLOPs oracles".
+# gflops are thop-convention (2 x MACs over the whole model); fruitnet's flop_counter must be
+# within 2 %.
 - {config: yolov8.yaml, scale: n, nc: 80, params: 3157200, gflops: 8.86}
 - {config: yolov8.yaml, scale: n, nc: 1, params: 3011043, gflops: 8.19}
 - {config: yolov8.yaml, scale: n, nc: 2, params: 3011238, gflops: 8.19}

@@ -31,7 +31,7 @@ def test_millimetres_use_the_centre_depth(scene):
     res = estimate_diameter(scene.image, scene.box, scene.depth, scene.camera)
     assert abs(res.depth_mm - scene.depth_center_mm) / scene.depth_center_mm < 0.01
     assert abs(res.diameter_mm - scene.diameter_mm) / scene.diameter_mm < 0.02
-    # the seed's surface depth under-reports by about D / (2 Z)
+    # the surface depth of Zhu et al. (Biomimetics 2024) under-reports by about D / (2 Z)
     surf = estimate_diameter(
         scene.image, scene.box, scene.depth, scene.camera, DiameterParams(depth_reference="surface")
     )

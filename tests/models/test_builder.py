@@ -1,4 +1,4 @@
-"""Builder parity with the REFERENCE oracles, and the builder/registry error messages."""
+"""Builder parity with the Ultralytics/YOLOv5 oracles, and the builder/registry error messages."""
 
 from __future__ import annotations
 
@@ -11,7 +11,9 @@ import yaml
 import fruitnet
 from fruitnet.models.builder import ModelConfigError, make_divisible, scale_repeats
 
-GOLDEN = yaml.safe_load((Path(__file__).parents[1] / "golden" / "model_complexity.yaml").read_text())
+GOLDEN = yaml.safe_load(
+    (Path(__file__).parents[1] / "golden" / "model_complexity.yaml").read_text()
+)
 
 
 @pytest.mark.parametrize(
