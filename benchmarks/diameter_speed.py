@@ -24,16 +24,13 @@ import cv2
 import numpy as np
 
 from fruitnet.data.synthetic import render_scene
-from fruitnet.harvest.diameter import estimate_diameter
+from fruitnet.harvest.diameter import estimate_diameter, roi_window
 from fruitnet.harvest.edges import extract_edges
 
 
 def roi_of(image: np.ndarray, box, margin: float = 0.1) -> np.ndarray:
-    """The same ROI ``estimate_diameter`` uses (box plus ``margin`` of its longer side)."""
-    h, w = image.shape[:2]
-    pad = margin * max(box[2] - box[0], box[3] - box[1])
-    x1, y1 = int(max(np.floor(box[0] - pad), 0)), int(max(np.floor(box[1] - pad), 0))
-    x2, y2 = int(min(np.ceil(box[2] + pad), w)), int(min(np.ceil(box[3] + pad), h))
+    """The ROI ``estimate_diameter`` measures in (:func:`fruitnet.harvest.diameter.roi_window`)."""
+    x1, y1, x2, y2 = roi_window(box, image.shape, margin)
     return np.ascontiguousarray(image[y1:y2, x1:x2])
 
 

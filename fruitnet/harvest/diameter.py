@@ -36,6 +36,7 @@ __all__ = [
     "contour_coverage",
     "estimate_diameter",
     "fruit_depth",
+    "roi_window",
 ]
 
 
@@ -131,6 +132,16 @@ class DiameterResult:
         return asdict(self)
 
 
+def roi_window(box: np.ndarray, shape: tuple[int, ...], margin: float) -> tuple[int, int, int, int]:
+    """Integer ``x1, y1, x2, y2`` of the region the diameter is measured in: the box grown by
+    ``margin`` of its longer side on every side, clipped to the image."""
+    h, w = shape[:2]
+    pad = margin * max(box[2] - box[0], box[3] - box[1])
+    x1, y1 = int(max(np.floor(box[0] - pad), 0)), int(max(np.floor(box[1] - pad), 0))
+    x2, y2 = int(min(np.ceil(box[2] + pad), w)), int(min(np.ceil(box[3] + pad), h))
+    return x1, y1, x2, y2
+
+
 def clip_box(box: np.ndarray, shape: tuple[int, ...]) -> tuple[np.ndarray | None, str]:
     """Check a box against an image shape.
 
@@ -177,10 +188,7 @@ def estimate_diameter(
     if b is None:
         return DiameterResult(reason=why)
     h, w = image.shape[:2]
-    side = max(b[2] - b[0], b[3] - b[1])
-    pad = p.margin * side
-    x1, y1 = int(max(np.floor(b[0] - pad), 0)), int(max(np.floor(b[1] - pad), 0))
-    x2, y2 = int(min(np.ceil(b[2] + pad), w)), int(min(np.ceil(b[3] + pad), h))
+    x1, y1, x2, y2 = roi_window(b, image.shape, p.margin)
     if x2 - x1 < 4 or y2 - y1 < 4:
         return DiameterResult(reason="box too small inside the image")
     use_mask = p.source == "mask" and mask is not None and np.shape(mask)[:2] == (h, w)
