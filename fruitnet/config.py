@@ -18,6 +18,7 @@ import difflib
 import functools
 import os
 import re
+import sys
 from collections.abc import Iterable, Mapping
 from pathlib import Path
 from typing import Any, Union
@@ -238,3 +239,48 @@ def apply_overrides(cfg: Mapping[str, Any], overrides: Iterable[Override]) -> di
             node = child
         node[keys[-1]] = value
     return out
+
+
+#: The largest network input side fruitnet accepts (an 8K frame's long side).
+MAX_IMGSZ = 8192
+
+
+def check_thresholds(where: str = "", **values: float | int | None) -> None:
+    """Refuse detection thresholds a run cannot use: ``conf`` and ``iou`` must be finite numbers
+    in ``[0, 1]``, ``max_det`` a positive integer (``None`` values are skipped).
+
+    Raises:
+        ConfigError: Naming ``where`` (e.g. ``"--conf"`` or ``"predict"``), the key and the value.
+    """
+    prefix = f"{where}: " if where else ""
+    for key, value in values.items():
+        if value is None:
+            continue
+        if key == "max_det":
+            ok = isinstance(value, int) and not isinstance(value, bool) and value >= 1
+            if not ok:
+                raise ConfigError(f"{prefix}max_det must be a positive integer, got {value!r}")
+            continue
+        try:
+            number = float(value)
+        except (TypeError, ValueError):
+            number = float("nan")
+        if not (0.0 <= number <= 1.0):  # also refuses NaN
+            raise ConfigError(f"{prefix}{key} must be a number in [0, 1], got {value!r}")
+
+
+def check_imgsz(imgsz: int, stride: int, what: str = "imgsz") -> int:
+    """A network input size rounded up to a multiple of ``stride`` (a one-line notice on stderr
+    when it changes), after refusing sizes that are not a positive integer up to
+    :data:`MAX_IMGSZ`.
+
+    Raises:
+        ConfigError: For a size that is not an integer in ``[1, MAX_IMGSZ]``.
+    """
+    if isinstance(imgsz, bool) or not isinstance(imgsz, int) or not 1 <= imgsz <= MAX_IMGSZ:
+        raise ConfigError(f"{what} must be an integer in [1, {MAX_IMGSZ}], got {imgsz!r}")
+    rounded = -(-imgsz // stride) * stride
+    if rounded != imgsz:
+        print(f"note: {what} {imgsz} is not a multiple of the model stride {stride}; using "
+              f"{rounded}", file=sys.stderr)  # fmt: skip
+    return rounded
