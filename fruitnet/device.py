@@ -8,18 +8,24 @@ from __future__ import annotations
 
 import contextlib
 import os
+import re
 import sys
 from collections.abc import Iterator
 from typing import Any
 
+from fruitnet.errors import ConfigError
+
 WAIT_POLICY = "OMP_WAIT_POLICY"
+_CUDA = re.compile(r"cuda(?::(\d+))?")
 
 
 def resolve_device(device: str | int | Any | None) -> Any:
-    """``cpu`` / ``cuda`` / ``0`` / ``cuda:1`` → a ``torch.device`` (CUDA availability checked).
+    """``cpu`` / ``cuda`` / ``0`` / ``cuda:1`` / ``mps`` → a ``torch.device``, checked against this
+    machine.
 
     Raises:
-        ValueError: A CUDA device was asked for on a machine without CUDA.
+        ConfigError: A name that is not a device (``banana``, ``0,1``), or a CUDA/MPS device this
+            machine does not have; the message says what to pass instead.
     """
     import torch
 
@@ -30,8 +36,27 @@ def resolve_device(device: str | int | Any | None) -> Any:
         return torch.device("cpu")
     if text.isdigit():
         text = f"cuda:{text}"
-    if text.startswith("cuda") and not torch.cuda.is_available():
-        raise ValueError(f"device {device!r} requested but CUDA is not available; use --device cpu")
+    if "," in text:
+        raise ConfigError(
+            f"device {device!r}: one device per process; for several GPUs run "
+            "torchrun --nproc_per_node N (each process takes cuda:LOCAL_RANK), or use 0 or cpu"
+        )
+    if text == "mps":
+        if not torch.backends.mps.is_available():
+            raise ConfigError(f"device {device!r} requested but MPS is not available; use cpu")
+        return torch.device("mps")
+    match = _CUDA.fullmatch(text)
+    if match is None:
+        raise ConfigError(f"device {device!r} is not a device; use cpu, cuda, 0, cuda:1 or mps")
+    if not torch.cuda.is_available():
+        raise ConfigError(f"device {device!r} requested but CUDA is not available; use cpu")
+    if match.group(1) is not None:
+        index, count = int(match.group(1)), torch.cuda.device_count()
+        if index >= count:
+            raise ConfigError(
+                f"device {device!r} out of range: this machine has {count} CUDA device(s), "
+                f"cuda:0 to cuda:{count - 1}"
+            )
     return torch.device(text)
 
 

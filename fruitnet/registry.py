@@ -34,6 +34,12 @@ records, next to the class, the few facts the builder needs to turn a YAML row
     keyword argument unless the YAML sets it. This is how the ``Detect`` head picks its YOLO11
     class branch from the graph it sits on, without the builder knowing either class.
 
+``check``
+    Optional ``check(arguments) -> str | None``, called with the bound constructor arguments
+    (name → value) before the module is built: it returns what is wrong (one clause naming the
+    argument and its value, e.g. ``"scale_factor must be in (0, 64], got 0"``) or ``None``. For
+    values torch accepts at construction and fails on (or allocates absurdly for) in forward.
+
 Names are matched exactly; aliases cover common spellings (``C2f_Faster``, ``CA``). Duplicate names
 raise at import time. :func:`get` raises :class:`UnknownModuleError` with up to three close matches.
 
@@ -47,6 +53,8 @@ from __future__ import annotations
 
 import difflib
 import inspect
+import math
+import numbers
 from collections.abc import Callable, Iterable, Mapping
 from dataclasses import dataclass, field
 from typing import Any
@@ -68,6 +76,7 @@ class ModuleSpec:
     context: Mapping[str, Any] = field(default_factory=dict)
     context_kwargs: tuple[str, ...] = ()
     aliases: tuple[str, ...] = ()
+    check: Callable[[Mapping[str, Any]], str | None] | None = None
 
     @property
     def parameters(self) -> dict[str, inspect.Parameter]:
@@ -94,6 +103,7 @@ def register(
     scale_kwargs: Mapping[str, Mapping[str, Any]] | None = None,
     context: Mapping[str, Any] | None = None,
     context_kwargs: Iterable[str] = (),
+    check: Callable[[Mapping[str, Any]], str | None] | None = None,
 ) -> Callable[[type[nn.Module]], type[nn.Module]]:
     """Class decorator that makes a module available to model YAMLs.
 
@@ -105,6 +115,7 @@ def register(
         scale_kwargs: ``{"m": {"c3k": True}, "l": {...}}``: keyword arguments forced per scale.
         context: Facts this module contributes to modules built after it.
         context_kwargs: Keyword arguments this module accepts from the build context.
+        check: Validates the bound constructor arguments before building (module docstring).
 
     Returns:
         The decorator; it returns the class unchanged.
@@ -125,6 +136,7 @@ def register(
             context=dict(context or {}),
             context_kwargs=tuple(context_kwargs),
             aliases=tuple(aliases),
+            check=check,
         )
         for key in (spec.name, *spec.aliases):
             if key in _REGISTRY:
@@ -182,5 +194,36 @@ def specs() -> list[ModuleSpec]:
     return [get(name) for name in list_modules()]
 
 
-register("Upsample", role="passthrough")(nn.Upsample)
+#: Largest ``nn.Upsample`` scale factor a model YAML may use: the field uses 2 (FPN necks) and at
+#: most 32 (stride-32 features back to full resolution); 1e6 would ask for petabytes.
+MAX_UPSAMPLE = 64
+#: Largest ``nn.Upsample`` output side (``fruitnet.config.MAX_IMGSZ``).
+MAX_UPSAMPLE_SIZE = 8192
+
+
+def _numbers(value: Any) -> list[Any]:
+    return list(value) if isinstance(value, (list, tuple)) else [value]
+
+
+def _real(v: Any) -> bool:
+    return isinstance(v, numbers.Real) and not isinstance(v, bool) and math.isfinite(v)
+
+
+def _check_upsample(arguments: Mapping[str, Any]) -> str | None:
+    """``nn.Upsample`` needs a size or a scale factor; torch takes 0 or 1e6 and fails in forward."""
+    size, factor = arguments.get("size"), arguments.get("scale_factor")
+    if factor is not None:
+        if not all(_real(v) and 0 < v <= MAX_UPSAMPLE for v in _numbers(factor)):
+            return f"scale_factor must be in (0, {MAX_UPSAMPLE}], got {factor!r}"
+    elif size is not None:
+        ok = (isinstance(v, int) and not isinstance(v, bool) and 1 <= v <= MAX_UPSAMPLE_SIZE
+              for v in _numbers(size))  # fmt: skip
+        if not all(ok):
+            return f"size must be integers in [1, {MAX_UPSAMPLE_SIZE}], got {size!r}"
+    else:
+        return "needs a size or a scale_factor (e.g. [None, 2, nearest]), got neither"
+    return None
+
+
+register("Upsample", role="passthrough", check=_check_upsample)(nn.Upsample)
 register("Identity", role="passthrough")(nn.Identity)

@@ -42,6 +42,8 @@ from fruitnet.data.config import data_names
 from fruitnet.errors import AblationError, ConfigError
 from fruitnet.models.builder import load_model_yaml
 
+#: What a variant slug (its folder name) keeps of its name; other runs become ``_``.
+_SLUG_UNSAFE = re.compile(r"[^A-Za-z0-9_.+-]+")
 SPEC_KEYS = {"name", "description", "model", "data", "train", "augment", "seeds", "benchmark",
              "patches", "factors", "groups", "per_class", "reference"}  # fmt: skip
 LEVEL_MARKS = {"off": "×", "on": "✓"}
@@ -57,7 +59,28 @@ class Variant:
 
     @property
     def slug(self) -> str:
-        return re.sub(r"[^A-Za-z0-9_.+-]+", "_", self.name).strip("_") or "variant"
+        """The variant's folder name: one path component, never ``.`` or ``..`` (those names
+        are refused by :func:`expand`)."""
+        slug = _SLUG_UNSAFE.sub("_", self.name).strip("_")
+        return slug if slug.strip(".") else "variant"
+
+
+def check_folder_name(value: Any, key: str, where: str) -> str:
+    """``value`` as the name of one folder inside the output folder (the ablation's ``name``).
+
+    Raises:
+        AblationError: Naming ``where``, ``key`` and the value, for a value that is not a string
+            (or number), is empty, is ``.`` or ``..``, or holds a path separator.
+    """
+    if isinstance(value, bool) or not isinstance(value, (str, int, float)):
+        raise AblationError(f"{where}: {key} {value!r} must be a string (a folder name)")
+    text = str(value)
+    if not text.strip() or not text.strip(".") or any(c in text for c in "/\\\0"):
+        raise AblationError(
+            f"{where}: {key} {value!r} must be one folder name (not empty, '.' or '..', no '/' "
+            "or '\\'); use --out to choose where the results go"
+        )
+    return text
 
 
 def load_ablation(path: str | Path, overrides: Sequence[str] = ()) -> dict[str, Any]:
@@ -66,6 +89,11 @@ def load_ablation(path: str | Path, overrides: Sequence[str] = ()) -> dict[str, 
     Args:
         path: The YAML (or its name in ``configs/ablations/``).
         overrides: ``dotted.key=value`` changes, e.g. ``train.epochs=3``.
+
+    Raises:
+        AblationError: An unusable file, key or reference; a ``name`` that is not one folder
+            name (:func:`check_folder_name`) or a group name that cannot name a folder, so that
+            nothing is ever written outside the output folder.
     """
     path, _ = resolve_config(path, "ablations")
     where = str(path)
@@ -87,7 +115,7 @@ def load_ablation(path: str | Path, overrides: Sequence[str] = ()) -> dict[str, 
         raise AblationError(
             f"{where}: 'model' must name the base config, e.g. {{cfg: yolov8.yaml}}"
         )
-    spec.setdefault("name", path.stem)
+    spec["name"] = check_folder_name(spec.get("name", path.stem), "name", where)
     spec.setdefault("seeds", [0])
     spec["source"] = where
     names = {v.name for v in expand(spec)}  # validates factor levels, groups and patch names
@@ -151,6 +179,11 @@ def expand(spec: Mapping[str, Any]) -> list[Variant]:
     for i, group in enumerate(groups):
         if not isinstance(group, Mapping) or "name" not in group:
             raise AblationError(f"{spec['source']}: groups[{i}] needs a 'name'")
+        if not _SLUG_UNSAFE.sub("_", str(group["name"])).strip("_").strip("."):  # "", ".", ".."
+            raise AblationError(
+                f"{spec['source']}: groups[{i}].name {group['name']!r} cannot name a folder; use "
+                "letters, digits or - _ + . (not only dots)"
+            )
         items = group.get("patches") or []
         used = {p for p in items if isinstance(p, str)}
         levels = {p: ("✓" if p in used else "×") for p in library}

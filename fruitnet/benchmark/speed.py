@@ -25,8 +25,10 @@ import numpy as np
 import torch
 
 from fruitnet.benchmark.timing import sample_frame, time_side_by_side, timed
+from fruitnet.config import check_imgsz, check_thresholds
 from fruitnet.data.letterbox import scale_boxes
 from fruitnet.device import torch_threads
+from fruitnet.errors import ConfigError
 from fruitnet.export.onnx_export import export_onnx
 from fruitnet.inference.onnx_runtime import OnnxDetector
 from fruitnet.inference.predictor import Predictor
@@ -130,11 +132,25 @@ def benchmark_models(
         names: Row labels (default: the sources' file names).
 
     Returns:
-        One row per (model, runtime), models in order, runtimes in ``runtimes`` order.
+        One row per (model, runtime), models in order, runtimes in ``runtimes`` order; ``imgsz``
+        rounded up to the largest model stride (a notice on stderr when it changes).
+
+    Raises:
+        ConfigError: ``imgsz`` not an integer in ``[1, 8192]``; ``runs``, ``batch`` or
+            ``threads`` below 1, ``warmup`` below 0; ``conf`` / ``iou`` not in ``[0, 1]`` (all
+            checked before any model is read).
+        ValueError: An unknown runtime, or duplicate row labels.
     """
     bad = [r for r in runtimes if r not in RUNTIMES]
     if bad:
         raise ValueError(f"unknown runtime {bad[0]!r}; choose from {', '.join(RUNTIMES)}")
+    check_imgsz(imgsz, 1, "imgsz")
+    for name, value, least in (("runs", runs, 1), ("batch", batch, 1), ("warmup", warmup, 0),
+                               ("threads", 1 if threads is None else threads, 1)):  # fmt: skip
+        if isinstance(value, bool) or not isinstance(value, int) or value < least:
+            what = "a positive integer" if least else "an integer >= 0"
+            raise ConfigError(f"{name} must be {what}, got {value!r}")
+    check_thresholds("benchmark", conf=conf, iou=iou)
     threads = int(threads or os.cpu_count() or 1)
     image = sample_frame() if image is None else image
     labels = list(names) if names is not None else [_label(s) for s in sources]
@@ -144,6 +160,9 @@ def benchmark_models(
     for label, source in zip(labels, sources):
         model = load_model(source, nc=nc).model.float().eval()
         models[label] = model
+    # one size for every model and runtime: rounded up to the largest stride among them
+    imgsz = check_imgsz(imgsz, max(int(m.stride.max()) for m in models.values()), "imgsz")
+    for label, model in models.items():
         infos[label] = {**profile(model, imgsz), "weight_mb": weight_size_mb(model)}
     rows: dict[tuple[str, str], BenchResult] = {}
     with tempfile.TemporaryDirectory() as tmp, torch_threads(threads), torch.no_grad():

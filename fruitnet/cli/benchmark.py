@@ -1,7 +1,8 @@
 """Benchmark detectors side by side: params, GFLOPs, weight size, latency/FPS in torch and ONNX.
 
 MODEL is a model YAML (random init; use --nc) or a fruitnet checkpoint. Exit codes: 0 done,
-2 bad input (unknown runtime, missing weights, bad config).
+2 bad input (unknown runtime, missing weights, bad config, a size, count or threshold out of
+range).
 
 Examples:
     fruitnet benchmark yolov8n.yaml yolov8n-faster-se.yaml --nc 1
@@ -12,6 +13,7 @@ Examples:
 from __future__ import annotations
 
 import argparse
+from pathlib import Path
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -28,6 +30,16 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--md", help="write the Markdown table")
 
 
+def _check_writable(path: str | None, flag: str) -> None:
+    if path is None:
+        return
+    target = Path(path)
+    if target.is_dir():
+        raise ValueError(f"{flag} {path}: is a folder; give the file to write")
+    if not target.parent.is_dir():
+        raise ValueError(f"{flag} {path}: {target.parent} is not an existing folder")
+
+
 def run(args: argparse.Namespace) -> int:
     from fruitnet.benchmark.report import to_markdown, write_csv
     from fruitnet.benchmark.speed import benchmark_models
@@ -35,8 +47,8 @@ def run(args: argparse.Namespace) -> int:
     runtimes = tuple(r.strip() for r in args.runtime.split(",") if r.strip())
     if not runtimes:
         raise ValueError("--runtime names no runtime; use torch,onnx")
-    if min(args.runs, args.batch, args.imgsz) < 1 or args.warmup < 0:
-        raise ValueError("--runs, --batch and --imgsz must be positive")
+    for flag in ("csv", "md"):  # refused now, not after the benchmark has run
+        _check_writable(getattr(args, flag), f"--{flag}")
     rows = benchmark_models(
         args.models, imgsz=args.imgsz, batch=args.batch, runtimes=runtimes, runs=args.runs,
         warmup=args.warmup, nc=args.nc, threads=args.threads, conf=args.conf,

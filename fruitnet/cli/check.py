@@ -1,6 +1,7 @@
 """Validate a dataset: report bad images/labels, class counts and box-size statistics.
 
-Exits 1 when a split has no usable image, 2 on a config error (missing folder, bad YAML).
+Exits 1 when a split has no usable image, 2 on a config error (missing folder, bad YAML) or a
+bad argument.
 
 Example:
     fruitnet check data.yaml --splits train val
@@ -22,6 +23,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     from fruitnet.data import load_data_config
     from fruitnet.data.stats import split_statistics
+
+    if args.max_messages < 0:
+        raise ValueError(f"--max-messages must be >= 0, got {args.max_messages}")
 
     cfg = load_data_config(args.data)
     splits = args.splits or [s for s in ("train", "val", "test") if getattr(cfg, s)]

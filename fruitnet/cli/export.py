@@ -1,6 +1,8 @@
 """Export fruitnet weights (or a model config, random init) to ONNX.
 
-Exit codes: 0 written, 2 bad input (missing weights, bad sizes, missing calibration images).
+Exit codes: 0 written, 2 bad input (missing weights, bad sizes or thresholds, an unsupported
+opset, an output that cannot be written, no readable calibration image; unreadable ones among
+good ones are skipped with a warning). A failed export leaves nothing of its own behind.
 
 Examples:
     fruitnet export --weights runs/train/exp/weights/best.pt          # → best.onnx beside it
@@ -29,7 +31,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--calib", help="folder of calibration images for --int8")
     p.add_argument("--calib-images", type=int, default=64, help="calibration images used")
     p.add_argument("--data", help="with --int8: data YAML whose val split gives the mAP change")
-    p.add_argument("--opset", type=int, default=17)
+    p.add_argument("--opset", type=int, default=17, help="ONNX opset, 11 to 20 (default 17)")
     p.add_argument("--nc", type=int, help="classes when --weights is a model YAML")
     p.add_argument("--out", help="output .onnx (default: next to the weights, same stem)")
 

@@ -27,6 +27,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     from fruitnet.models.weights_import import import_weights
 
+    if not 0.0 <= args.min_match <= 1.0:  # also refuses NaN, which would accept any match
+        raise ValueError(f"--min-match must be a fraction in [0, 1], got {args.min_match}")
+
     _, report = import_weights(args.src, args.config, args.out, args.nc, args.min_match)
     print(report.summary())
     print(args.out)

@@ -1,7 +1,9 @@
 """Detect objects in an image, a folder of images or a video with a trained checkpoint.
 
 Writes annotated images (or an annotated .mp4 for a video) and predictions.json to --out.
-Exits 2 with a one-line error for a bad checkpoint, a missing source or an undecodable image.
+An unreadable image in a folder is skipped (a warning line names it; predictions.json lists it
+under "skipped"). Exits 2 with a one-line error for a bad checkpoint or threshold, a missing
+source, or when no image of the source can be read.
 
 Examples:
     fruitnet predict --weights runs/train/exp/weights/best.pt --source orchard.jpg
@@ -36,5 +38,7 @@ def run(args: argparse.Namespace) -> int:
         print(f"{len(result['frames'])} frames, {n} detections -> {args.out}/{result['output']}")
     else:
         n = sum(len(r["detections"]) for r in result["images"])
-        print(f"{len(result['images'])} images, {n} detections -> {args.out}/predictions.json")
+        skipped = f", {len(result['skipped'])} skipped" if result["skipped"] else ""
+        print(f"{len(result['images'])} images, {n} detections{skipped} -> "
+              f"{args.out}/predictions.json")  # fmt: skip
     return 0

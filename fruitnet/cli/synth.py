@@ -1,5 +1,8 @@
 """Render a synthetic orchard dataset (YOLO layout + depth + ground truth json).
 
+Exit codes: 0 written, 2 bad input (an --out that is empty or a file, negative counts, no images
+to render, an --imgsz outside [1, 8192]).
+
 Example:
     fruitnet synth --out datasets/orchard --train 400 --val 100 --imgsz 320 --seed 0
 """
@@ -8,6 +11,7 @@ from __future__ import annotations
 
 import argparse
 import time
+from pathlib import Path
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -22,8 +26,27 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--format", choices=("jpg", "png"), default="jpg", help="image format")
 
 
+def check_args(args: argparse.Namespace) -> None:
+    """Refuse arguments that would render nothing, or render into the wrong place."""
+    from fruitnet.config import check_imgsz
+
+    if not args.out.strip():
+        raise ValueError("--out is empty; give the dataset folder to write")
+    if Path(args.out).exists() and not Path(args.out).is_dir():
+        raise ValueError(f"--out {args.out}: is a file, not a folder")
+    for flag in ("train", "val", "test", "workers"):
+        value = getattr(args, flag)
+        if value is not None and value < 0:
+            raise ValueError(f"--{flag} must be >= 0, got {value}")
+    if args.train + args.val + args.test == 0:
+        raise ValueError("--train, --val and --test are all 0: no images to render")
+    check_imgsz(args.imgsz, 1, "--imgsz")
+
+
 def run(args: argparse.Namespace) -> int:
     from fruitnet.data.synthetic import generate_dataset
+
+    check_args(args)
 
     t0 = time.perf_counter()
     yaml_path = generate_dataset(

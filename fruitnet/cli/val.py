@@ -2,7 +2,9 @@
 
 ``--weights`` mode: a per-class table of P, R, mAP50 and mAP50-95 (COCO-exact, with the
 Ultralytics-style numbers alongside). ``--coco-gt/--coco-dt`` mode: the 12 COCO stats, equal to
-pycocotools'. Exits 2 with a one-line error on a missing or malformed file.
+pycocotools'. Exits 2 with a one-line error on a missing or malformed file, a checkpoint whose
+class count differs from the data YAML's, ``--conf``/``--iou`` outside [0, 1] or an ``--imgsz``
+outside [1, 8192] (one that is not a multiple of the model stride is rounded up, with a notice).
 
 Examples:
     fruitnet val --weights runs/train/exp/weights/best.pt [--data data.yaml] [--imgsz 320]

@@ -105,7 +105,9 @@ def load_data_config(path: str | os.PathLike) -> DataConfig:
     if not source.is_file():
         raise DataConfigError(f"data config not found: {source}")
     try:
-        raw = yaml.safe_load(source.read_text())
+        raw = yaml.safe_load(source.read_text(encoding="utf-8"))
+    except UnicodeDecodeError:
+        raise DataConfigError(f"{source}: not a text file (cannot decode it as UTF-8)") from None
     except yaml.YAMLError as err:
         first = str(err).strip().splitlines()[0]
         raise DataConfigError(f"{source}: invalid YAML ({first})") from None

@@ -37,6 +37,8 @@ from pathlib import Path
 import numpy as np
 from PIL import Image, UnidentifiedImageError
 
+from fruitnet.errors import DataConfigError
+
 #: Kinds that are informational (valid data), not problems.
 INFO_KINDS = ("label_missing", "label_empty")
 
@@ -86,6 +88,38 @@ class ValidationReport:
             lines.append(f"  ... {len(shown) - max_messages} more")
         return "\n".join(lines)
 
+    def split_summary(self, split: str, data: str | Path | None = None, examples: int = 3) -> str:
+        """What training prints of a split: :meth:`summary` with a few ``file:line`` examples,
+        headed ``[split]`` like ``fruitnet check``, plus where the full list is when an image was
+        skipped or a row dropped."""
+        text = f"[{split}] {self.summary(examples)}"
+        if self.problems and data is not None:
+            text += f"\n  run `fruitnet check {data}` for the full list"
+        return text
+
+    def require_usable(
+        self, split: str, data: str | Path | None = None, labels: bool = False
+    ) -> None:
+        """Refuse a split with no usable image (or, with ``labels``, no label row left).
+
+        Raises:
+            DataConfigError: One line: the data YAML, the split, the counts per problem and where
+                the full list is.
+        """
+        where = f"{data}: the" if data is not None else "the"
+        check = f"; run `fruitnet check {data}` for the full list" if data is not None else ""
+        counts = ", ".join(f"{k}: {v}" for k, v in (self.problems or self.counts).items())
+        if self.n_images_ok == 0:
+            raise DataConfigError(
+                f"{where} {split} split has no usable image ({self.n_images} listed, all "
+                f"skipped: {counts}){check}"
+            )
+        if labels and self.n_instances == 0:
+            raise DataConfigError(
+                f"{where} {split} split has no label row left ({self.n_images_ok} usable "
+                f"images, none with a usable label: {counts}); nothing to learn from{check}"
+            )
+
     def to_dict(self) -> dict:
         """JSON-ready form (used by the label cache)."""
         return {
@@ -106,6 +140,26 @@ class ValidationReport:
             d["n_images_ok"],
             d["n_instances"],
         )
+
+
+def check_training_splits(
+    reports: dict[str, ValidationReport], data: str | Path | None, verbose: bool = True
+) -> None:
+    """Print each split's :meth:`~ValidationReport.split_summary` (``verbose``), then refuse a
+    split with no usable image or a train split with no label row; warn of a val split without
+    labels (every mAP would be 0).
+
+    Raises:
+        DataConfigError: From :meth:`ValidationReport.require_usable`.
+    """
+    if verbose:
+        for split, report in reports.items():
+            print(report.split_summary(split, data), flush=True)
+    for split, report in reports.items():
+        report.require_usable(split, data, labels=split == "train")
+    val = reports.get("val")
+    if verbose and val is not None and val.n_instances == 0:
+        print("warning: the val split has no label row: every mAP will be 0", flush=True)
 
 
 def check_image(path: str | Path) -> tuple[tuple[int, int] | None, str | None, str | None]:

@@ -17,7 +17,8 @@ A *model* YAML (one with ``backbone``/``head`` lists) is accepted in its place: 
 ``train.epochs``, ``mosaic=0`` → ``augment.mosaic``, ``scale=s`` → ``model.scale`` while
 ``scale=0.5`` → ``augment.scale``, ``data=x.yaml`` → ``data``). The resolved mapping (all
 defaults filled, the model file and data YAML absolute, the model's scale explicit) is what a run
-saves as ``config.yaml`` and what ``--resume`` reads back.
+saves as ``config.yaml`` and what ``--resume`` reads back (:func:`resume_experiment`: only
+:data:`RESUMABLE` keys may change then).
 """
 
 from __future__ import annotations
@@ -39,6 +40,10 @@ from fruitnet.config import (
 from fruitnet.errors import ConfigError
 
 SECTIONS = ("model", "data", "train", "augment")
+#: What may change when a run is resumed: the length of the run and where it computes. Anything
+#: else would make the resumed epochs train something other than the run's saved config.
+RESUMABLE = ("train.epochs", "train.device", "train.workers", "train.threads", "train.plots")
+_MISSING = object()
 MODEL_SCALES = ("n", "s", "m", "l", "x", "t", "c", "e", "b")
 
 
@@ -151,4 +156,42 @@ def load_experiment(
         model["cfg"], model["scale"] = str(path), model.get("scale") or name_scale
     if isinstance(cfg.get("data"), (str, Path)) and cfg["data"]:
         cfg["data"] = str(resolve_config(cfg["data"], None, base_dir)[0])
+    return cfg
+
+
+def resume_experiment(
+    saved: Mapping[str, Any], overrides: Iterable[Override] = (), source: str = "--resume"
+) -> dict[str, Any]:
+    """The saved config of a run to resume, with the :data:`RESUMABLE` overrides applied.
+
+    ``train.epochs`` is the new total: a larger value extends the run (the learning-rate schedule
+    and the mosaic closing are recomputed for the new total from the resumed epoch on).
+
+    Args:
+        saved: The ``train_cfg`` of the run's ``last.pt``.
+        overrides: ``key=value`` strings or ``(key, value)`` pairs (as for
+            :func:`load_experiment`).
+        source: The checkpoint, for messages.
+
+    Raises:
+        ConfigError: An override of any other key that changes its value, or a bad value.
+    """
+    known = defaults()
+    cfg = copy.deepcopy(dict(saved))
+    routed = [_route(o, known) for o in overrides]
+    for key, value in routed:
+        if key in RESUMABLE:
+            continue
+        node: Any = cfg
+        for part in key.split("."):
+            node = node.get(part, _MISSING) if isinstance(node, Mapping) else _MISSING
+        if node != value:
+            allowed = ", ".join(k.split(".", 1)[1] for k in RESUMABLE)
+            raise ConfigError(
+                f"{key} cannot change on --resume ({source} continues its saved config, "
+                f"{key} = {node if node is not _MISSING else 'unset'}); only {allowed} may. "
+                "Start a new run to change it"
+            )
+    cfg = apply_overrides(cfg, routed)
+    _check(cfg, known, source)
     return cfg

@@ -21,6 +21,9 @@ def final_plots(
 
     Returns:
         The written files.
+
+    Raises:
+        OSError: A plot that cannot be written.
     """
     out: list[Path] = []
     png = plot_results(run_dir / "results.csv")
@@ -34,6 +37,7 @@ def final_plots(
     if pb is not None:
         grid = prediction_grid(pb["img"], pb["pred"], pb["targets"], dict(model.names))
         path = run_dir / "val_predictions.jpg"
-        cv2.imwrite(str(path), cv2.cvtColor(grid, cv2.COLOR_RGB2BGR))
+        if not cv2.imwrite(str(path), cv2.cvtColor(grid, cv2.COLOR_RGB2BGR)):
+            raise OSError(f"cannot write {path} (OpenCV could not write the file)")
         out.append(path)
     return out

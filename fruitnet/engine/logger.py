@@ -3,10 +3,14 @@
 from __future__ import annotations
 
 import csv
+import io
+import os
 from collections.abc import Iterable, Mapping, Sequence
 from pathlib import Path
 
 from tqdm import tqdm
+
+from fruitnet.engine.trainer_state import write_error, write_text_atomic
 
 #: Metric columns of results.csv, after epoch and the train losses: name → key in the metrics dict.
 #: P and R are Ultralytics' (at the confidence of maximum mean F1; COCO defines no single P/R);
@@ -28,23 +32,44 @@ def csv_columns(loss_names: Sequence[str]) -> list[str]:
 
 
 class ResultsCSV:
-    """Append-only ``results.csv``; on resume, rows after the resumed epoch are dropped."""
+    """Append-only ``results.csv``; on resume, rows after the resumed epoch are dropped.
+
+    A failed write leaves the file as it was and raises an ``OSError`` naming it.
+    """
 
     def __init__(self, path: str | Path, loss_names: Sequence[str], keep_until: int = -1):
         self.path = Path(path)
         self.columns = csv_columns(loss_names)
         rows = self.read(self.path) if keep_until >= 0 and self.path.is_file() else []
         rows = [r for r in rows if int(float(r["epoch"])) <= keep_until]
-        with self.path.open("w", newline="") as fh:
-            writer = csv.DictWriter(fh, self.columns, extrasaction="ignore")
-            writer.writeheader()
-            writer.writerows(rows)
+        text = io.StringIO(newline="")
+        writer = csv.DictWriter(text, self.columns, extrasaction="ignore")
+        writer.writeheader()
+        writer.writerows(rows)
+        write_text_atomic(self.path, text.getvalue())
 
-    def append(self, values: Mapping[str, float]) -> None:
-        """Write one epoch's row (missing columns stay empty)."""
+    def append(self, values: Mapping[str, float]) -> int:
+        """Write one epoch's row (missing columns stay empty).
+
+        Returns:
+            The file's size before the row, for :meth:`truncate`.
+        """
         row = {c: _fmt(values.get(c, "")) for c in self.columns}
-        with self.path.open("a", newline="") as fh:
-            csv.DictWriter(fh, self.columns).writerow(row)
+        size = self.path.stat().st_size
+        try:
+            with self.path.open("a", newline="") as fh:
+                csv.DictWriter(fh, self.columns).writerow(row)
+        except OSError as err:
+            self.truncate(size)
+            raise write_error(self.path, err) from None
+        return size
+
+    def truncate(self, size: int) -> None:
+        """Drop what was appended after ``size`` bytes (a row whose checkpoint failed)."""
+        try:
+            os.truncate(self.path, size)
+        except OSError:
+            pass  # the write error that brought us here is the one to report
 
     @staticmethod
     def read(path: str | Path) -> list[dict[str, str]]:

@@ -5,8 +5,13 @@ choice), warm-up then linear/cosine decay, EMA, gradient clipping at norm 10, AM
 early stopping on fitness ``0.1·mAP50 + 0.9·mAP50-95``, mosaic closed for the last
 ``augment.close_mosaic`` epochs. Runs are deterministic for a seed: every sample's augmentation
 and the shuffle order depend only on ``(seed, epoch)``, so ``--resume`` from ``last.pt`` reaches
-the same weights as an uninterrupted run. Under ``torchrun`` the model is wrapped in
+the same weights as an uninterrupted run (``best.pt``, weights only, is refused; a new
+``train.epochs`` extends or shortens the run). Under ``torchrun`` the model is wrapped in
 DistributedDataParallel, each rank reads its shard, and rank 0 validates, logs and saves.
+
+Bad input is refused before the run folder exists (device, input size, data splits: their
+validation summary is printed first); a run that fails before its first checkpoint removes its
+new folder, and stale ``.*.tmp`` files of killed checkpoint writes go when a run (re)starts.
 
 Example:
     >>> result = train("configs/experiments/default.yaml", ["epochs=1"])  # doctest: +SKIP
@@ -16,6 +21,7 @@ Example:
 from __future__ import annotations
 
 import math
+import sys
 import time
 from collections.abc import Callable, Iterable, Mapping
 from dataclasses import dataclass, field
@@ -25,12 +31,12 @@ from typing import Any
 import numpy as np
 import torch
 import torch.nn as nn
-import yaml
 
-from fruitnet.config import Override
+from fruitnet.config import Override, check_imgsz
 from fruitnet.data.config import load_data_config, resolve_data
 from fruitnet.data.dataset import build_dataset
 from fruitnet.data.loader import build_dataloader, to_model_input
+from fruitnet.data.validate import check_training_splits
 from fruitnet.device import cpu_threads, resolve_device, torch_threads
 from fruitnet.engine import distributed as dist
 from fruitnet.engine.ema import ModelEMA, unwrap
@@ -40,15 +46,21 @@ from fruitnet.engine.logger import METRIC_COLUMNS, ResultsCSV, describe, metrics
 from fruitnet.engine.optim import Schedule, accumulation, build_optimizer
 from fruitnet.engine.trainer_state import (
     auto_workers,
-    increment_run_dir,
+    check_project,
     init_seeds,
+    new_run_dir,
+    nothing_to_resume,
+    prepare_run_dir,
+    remove_unfinished_run,
+    resume_state,
     rng_state,
     set_rng_state,
+    write_error,
 )
-from fruitnet.errors import TrainingError
+from fruitnet.errors import ConfigError, TrainingError
 from fruitnet.evaluation.validator import Validator
 from fruitnet.models.builder import build_model
-from fruitnet.models.checkpoint import load_checkpoint, save_checkpoint
+from fruitnet.models.checkpoint import save_checkpoint
 
 Callback = Callable[["Trainer"], None]
 
@@ -71,8 +83,11 @@ class Trainer:
     """Trains one experiment.
 
     Args:
-        cfg: A resolved experiment (:func:`~fruitnet.engine.experiment.load_experiment`).
-        run_dir: The run folder (created by :func:`train`); ``None`` on non-main ranks.
+        cfg: A resolved experiment (:func:`~fruitnet.engine.experiment.load_experiment`);
+            ``train.imgsz`` is rounded up to the model stride in place.
+        run_dir: The run folder (created by :func:`train`, which sets it after the trainer is
+            built, so a refused run never makes one); ``None`` on non-main ranks. Nothing is
+            written into it before :meth:`fit`.
         callbacks: Event name → functions called with the trainer: ``on_epoch_start``,
             ``on_batch_start``, ``on_epoch_end``, ``on_train_end``. Setting ``trainer.stop``
             ends training after the current epoch.
@@ -102,11 +117,14 @@ class Trainer:
         )
         init_seeds(int(self.hyp["seed"]))
         data = load_data_config(cfg["data"])
-        self.imgsz, self.epochs = int(self.hyp["imgsz"]), int(self.hyp["epochs"])
+        self.epochs = int(self.hyp["epochs"])
         model_cfg = cfg["model"]
         model = build_model(
             model_cfg["cfg"], nc=data.nc, scale=model_cfg.get("scale"), names=data.names
         )
+        stride = int(model.stride.max())
+        self.imgsz = check_imgsz(self.hyp["imgsz"], stride, "train.imgsz")
+        self.hyp["imgsz"] = self.imgsz  # what config.yaml and the checkpoints record
         if self.hyp["bn_momentum"] is not None:
             for m in model.modules():
                 if isinstance(m, nn.modules.batchnorm._BatchNorm):
@@ -118,7 +136,6 @@ class Trainer:
         self.criterion = model.head.build_loss({**self.hyp["loss"], "imgsz": self.imgsz})
         self.criterion = self.criterion.to(self.device)
         self.loss_names = tuple(model.head.loss_names)
-        stride = int(model.stride.max())
         self.train_set = build_dataset(
             data, "train", self.imgsz, augment=cfg["augment"], training=True, stride=stride
         )
@@ -135,6 +152,10 @@ class Trainer:
                 loader, data.names, self.device, self.hyp["val_conf"], self.hyp["val_iou"],
                 self.hyp["max_det"],
             )  # fmt: skip
+        reports = {"train": self.train_set.report}
+        if self.validator is not None:
+            reports["val"] = self.validator.dataloader.dataset.report
+        check_training_splits(reports, data.source, verbose=self.main)
         self.accumulate, decay_scale = accumulation(
             batch * self.dist.world_size, int(self.hyp["nbs"]), bool(self.hyp["accumulate"])
         )
@@ -153,25 +174,30 @@ class Trainer:
         self.epoch, self.stop, self.best_metrics = 0, False, {}
         if resume is not None:
             self._restore(resume)
-        if self.main:
-            n_params = sum(p.numel() for p in model.parameters())
-            source = model_cfg["cfg"]
-            source = Path(source).name if isinstance(source, str) else "model mapping"
-            print(
-                f"train: {source} scale {model.scale} ({n_params:,} params)"
-                f", {len(self.train_set)} train / {len(self.validator.dataloader.dataset)} val "
-                f"images at {self.imgsz}, batch {batch}x{self.dist.world_size}, "
-                f"epochs {self.epochs}, {self.hyp['optimizer']} lr0 {self.hyp['lr0']}, "
-                f"device {self.device}, {self.threads or torch.get_num_threads()} threads, "
-                f"{workers} workers "
-                f"-> {run_dir}",
-                flush=True,
-            )
-        self.csv = (
-            ResultsCSV(run_dir / "results.csv", self.loss_names, self.start_epoch)
-            if self.main
-            else None
+        n_params = sum(p.numel() for p in model.parameters())
+        source = model_cfg["cfg"]
+        source = Path(source).name if isinstance(source, str) else "model mapping"
+        n_val = len(self.validator.dataloader.dataset) if self.validator else 0
+        self.banner = (
+            f"train: {source} scale {model.scale} ({n_params:,} params)"
+            f", {len(self.train_set)} train / {n_val} val "
+            f"images at {self.imgsz}, batch {batch}x{self.dist.world_size}, "
+            f"epochs {self.epochs}, {self.hyp['optimizer']} lr0 {self.hyp['lr0']}, "
+            f"device {self.device}, {self.threads or torch.get_num_threads()} threads, "
+            f"{workers} workers"
         )
+        self.csv: ResultsCSV | None = None  # opened by open_run()
+
+    def open_run(self) -> None:
+        """Make :attr:`run_dir` ready to train into (main process; :meth:`fit` calls it): the
+        ``weights/`` folder without stale temporary files, ``config.yaml``, ``results.csv``.
+
+        Raises:
+            OSError: A folder or file that cannot be written (the message names it).
+        """
+        prepare_run_dir(self.run_dir, self.cfg)
+        self.csv = ResultsCSV(self.run_dir / "results.csv", self.loss_names, self.start_epoch)
+        print(f"{self.banner} -> {self.run_dir}", flush=True)
 
     # ------------------------------------------------------------------ state
     def _restore(self, ckpt: dict[str, Any]) -> None:
@@ -184,11 +210,12 @@ class Trainer:
         if ckpt.get("rng"):
             set_rng_state(ckpt["rng"])
         self.start_epoch = int(ckpt["epoch"]) + 1
-        self.best_fitness = float(ckpt.get("best_fitness") or -1.0)
+        best = ckpt.get("best_fitness")  # 0.0 is a fitness: only None means "none yet"
+        self.best_fitness = -1.0 if best is None else float(best)
         self.best_epoch = int(ckpt.get("best_epoch", -1))
         self.best_metrics = dict(ckpt.get("best_metrics") or {})
         if self.start_epoch >= self.epochs:
-            raise TrainingError(f"nothing to resume: the run already finished {self.epochs} epochs")
+            raise ConfigError(nothing_to_resume("the run", self.start_epoch, self.epochs))
 
     def _payload(self, epoch: int, metrics: dict[str, Any], full: bool) -> dict[str, Any]:
         model = unwrap(self.model)
@@ -276,9 +303,10 @@ class Trainer:
             return self._fit()
 
     def _fit(self) -> TrainResult:
-        weights = self.run_dir / "weights" if self.main else None
         last = best = None
         if self.main:
+            self.open_run()
+            weights = self.run_dir / "weights"
             last, best = weights / "last.pt", weights / "best.pt"
         t_start, images, stopped_early, train_time = time.time(), 0, False, 0.0
         epoch = self.start_epoch
@@ -325,10 +353,16 @@ class Trainer:
             self.best_fitness, self.best_epoch = metrics["fitness"], epoch
             self.best_metrics = dict(metrics)
         lr = next(g["lr"] for g in self.optimizer.param_groups if g["name"] == "weight")
-        self._log(epoch, losses, lr, metrics, seconds)
-        save_checkpoint(last, self._payload(epoch, metrics, full=True))
-        if improved:
-            save_checkpoint(best, self._payload(epoch, metrics, full=False))
+        size = self._log(epoch, losses, lr, metrics, seconds)
+        # best.pt first: if last.pt then fails, resuming the older last.pt redoes this epoch and
+        # rewrites the same best.pt (the other order leaves a last.pt trusting an unwritten best)
+        saves = [(best, False)] if improved else []
+        for path, full in [*saves, (last, True)]:
+            try:
+                save_checkpoint(path, self._payload(epoch, metrics, full=full))
+            except OSError as err:
+                self.csv.truncate(size)  # the epoch did not happen as far as resume knows
+                raise write_error(path, err) from None
         patience = int(self.hyp["patience"])
         if patience and self.best_epoch >= 0 and epoch - self.best_epoch >= patience:
             print(f"early stop: no improvement for {patience} epochs", flush=True)
@@ -336,11 +370,12 @@ class Trainer:
             return True
         return False
 
-    def _log(self, epoch: int, losses, lr: float, metrics: dict, seconds: float) -> None:
+    def _log(self, epoch: int, losses, lr: float, metrics: dict, seconds: float) -> int:
+        """Append the epoch's results.csv row; returns the file size before it."""
         row: dict[str, Any] = {"epoch": epoch + 1, "lr": float(lr), "time": round(seconds, 1)}
         row.update({f"train/{n}": float(v) for n, v in zip(self.loss_names, losses)})
         row.update({c: float(metrics[k]) for c, k in METRIC_COLUMNS.items() if k in metrics})
-        self.csv.append(row)
+        return self.csv.append(row)
 
 
 def _scalars(metrics: Mapping[str, Any]) -> dict[str, float]:
@@ -360,7 +395,8 @@ def train(
     Args:
         config: Experiment YAML, model YAML, mapping, or ``None`` for the defaults.
         overrides: ``key=value`` strings (``epochs=5``, ``train.batch=8``, ``scale=s``, ...) or
-            typed ``(key, value)`` pairs.
+            typed ``(key, value)`` pairs. With ``resume`` only
+            :data:`~fruitnet.engine.experiment.RESUMABLE` keys (``epochs``: the new total).
         resume: A ``last.pt`` to continue from (its saved config is used; ``config`` ignored).
         callbacks: See :class:`Trainer`.
 
@@ -368,32 +404,42 @@ def train(
         A :class:`TrainResult` (run folder, checkpoints, best metrics, speed).
 
     Raises:
-        ConfigError, DataConfigError, CheckpointError: Bad inputs (one-line messages).
+        ConfigError, DataConfigError, CheckpointError: Bad inputs (one-line messages), raised
+            before the run folder is created or touched.
+        OSError: A run folder or file that cannot be written (the message names it).
         TrainingError: A non-finite loss (the last good ``last.pt`` is kept).
     """
-    ckpt = None
+    ckpt, run_dir = None, None
     if resume is not None:
-        ckpt = load_checkpoint(resume)
-        cfg = ckpt["train_cfg"]
-        run_dir = Path(resume).resolve().parent.parent
+        ckpt, cfg, run_dir = resume_state(resume, overrides)
     else:
         cfg = load_experiment(config, overrides)
         cfg["data"] = str(resolve_data(cfg.get("data")))
-        run_dir = None
     info = dist.from_env()
     if info.is_main and run_dir is None:
-        hyp = cfg["train"]
-        run_dir = increment_run_dir(hyp["project"], hyp["name"], bool(hyp["exist_ok"]))
-        cfg["train"]["name"] = run_dir.name
-    if info.is_main:
-        (run_dir / "config.yaml").write_text(yaml.safe_dump(cfg, sort_keys=False))
-    trainer = Trainer(cfg, run_dir if info.is_main else None, callbacks, ckpt)
+        check_project(cfg["train"]["project"])  # fail fast, before the data is scanned
+    created = False
     try:
+        trainer = Trainer(cfg, None, callbacks, ckpt)  # all checks; writes nothing
+        if info.is_main:
+            if run_dir is None:
+                hyp = cfg["train"]
+                run_dir, created = new_run_dir(hyp["project"], hyp["name"], bool(hyp["exist_ok"]))
+                cfg["train"]["name"] = run_dir.name
+            trainer.run_dir = run_dir
         result = trainer.fit()
         if info.is_main and cfg["train"]["plots"]:
-            with torch_threads(trainer.threads):
-                final_plots(result.run_dir, result.best or result.last, trainer.validator,
-                            trainer.device)  # fmt: skip
+            try:
+                with torch_threads(trainer.threads):
+                    final_plots(result.run_dir, result.best or result.last, trainer.validator,
+                                trainer.device)  # fmt: skip
+            except OSError as err:  # the run itself is complete: say so rather than fail it
+                print(f"warning: plots not written ({err}); the weights are in "
+                      f"{result.run_dir / 'weights'}", file=sys.stderr)  # fmt: skip
+    except BaseException:
+        if created:  # a new folder with no checkpoint in it is of no use to anyone
+            remove_unfinished_run(run_dir)
+        raise
     finally:
         dist.cleanup()
     return result

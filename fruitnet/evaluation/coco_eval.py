@@ -13,9 +13,11 @@ are computed at once, pairs below IoU 0.5 dropped, and the greedy matching loops
 thresholds.
 
 Where pycocotools has no answer, or an accident: a detection on an image absent from the GT raises
-``ValueError`` (pycocotools asserts); detections of a category absent from the GT are dropped and a
-match to a GT of annotation id 0 counts as no match, as in pycocotools; GT without ``iscrowd`` is
-not crowd, without ``area`` uses ``w * h`` (pycocotools: KeyError);
+``ValueError`` (pycocotools asserts); a NaN or infinite ``bbox``, ``score`` or ``area`` raises
+``ValueError`` naming the entry, where pycocotools silently computes with it; detections of a
+category absent from the GT are dropped as in pycocotools, with one warning naming their count and
+category ids; a match to a GT of annotation id 0 counts as no match, as in pycocotools; GT without
+``iscrowd`` is not crowd, without ``area`` uses ``w * h`` (pycocotools: KeyError);
 ``max_dets`` other than 100 is used by every stat (pycocotools' ``map50_95`` is then -1: its
 first summary line hard-codes 100), ``[1, 10, max_dets]`` sorted as pycocotools does; an empty
 detection list gives zeros (pycocotools fails on it).
@@ -25,6 +27,7 @@ from __future__ import annotations
 
 import json
 import os
+import warnings
 from dataclasses import dataclass
 from typing import Any
 
@@ -125,7 +128,31 @@ def _table(items: list, keys: tuple[str, ...], what: str) -> list:
                 cols[i] = arr.astype(np.float64)
     except (KeyError, TypeError, ValueError):
         raise _bad_item(items, keys, what) from None
+    for i, k in enumerate(keys):
+        if k in ("bbox", "score"):
+            _check_finite(cols[i], what, k)
     return cols
+
+
+def _check_finite(values: np.ndarray, what: str, key: str) -> None:
+    """Refuse NaN/inf (pycocotools computes with them and gives numbers that mean nothing)."""
+    finite = np.isfinite(values)
+    bad = ~(finite.all(axis=1) if finite.ndim == 2 else finite)
+    if bad.any():
+        i = int(np.argmax(bad))
+        value = values[i].tolist()
+        raise ValueError(
+            f"{what}[{i}].{key} has a non-finite value ({_show(value)}); pycocotools would "
+            f"silently compute with it"
+            + (f" ({int(bad.sum())} such entries)" if bad.sum() > 1 else "")
+        )
+
+
+def _show(value: Any) -> str:
+    if isinstance(value, list):
+        bad = [v for v in value if not np.isfinite(v)]
+        return ", ".join(map(str, bad))
+    return str(value)
 
 
 def _lookup(values: list, ids: list) -> np.ndarray:
@@ -156,11 +183,19 @@ def coco_to_arrays(gt: dict | str | os.PathLike, dt: list | str | os.PathLike) -
     cat_ids = [c for c, _ in cats]
     anns, a_keys = gt.get("annotations", []), ("image_id", "category_id", "bbox")
     g_img, g_cat, g_box = _table(anns, a_keys, "annotations")
+    try:
+        g_area = np.array(
+            [a.get("area", w * h) for a, (_, _, w, h) in zip(anns, g_box.tolist())], float
+        ).reshape(len(anns))
+    except (TypeError, ValueError):
+        bad = next(i for i, a in enumerate(anns) if not _is_number(a.get("area", 0)))
+        raise ValueError(
+            f"annotations[{bad}] has area {anns[bad]['area']!r}; expected a number"
+        ) from None
+    _check_finite(g_area, "annotations", "area")
     gt_cols = {
         "gt_box": g_box,
-        "gt_area": np.array(
-            [a.get("area", w * h) for a, (_, _, w, h) in zip(anns, g_box.tolist())], float
-        ),
+        "gt_area": g_area,
         "gt_crowd": np.array([bool(a.get("iscrowd", 0)) for a in anns], dtype=bool),
         "gt_id": np.array([a.get("id", i + 1) for i, a in enumerate(anns)]),
         "gt_image": _lookup(g_img, img_ids),
@@ -179,6 +214,14 @@ def coco_to_arrays(gt: dict | str | os.PathLike, dt: list | str | os.PathLike) -
             f"the ground truth ({n} such detections; pycocotools rejects them too)"
         )
     keep_d = d_cat >= 0  # detections of categories outside the GT are dropped, as in pycocotools
+    if not keep_d.all():
+        unknown = sorted({dt[i]["category_id"] for i in np.flatnonzero(~keep_d)}, key=str)
+        shown = ", ".join(map(repr, unknown[:10])) + (", ..." if len(unknown) > 10 else "")
+        warnings.warn(
+            f"{int((~keep_d).sum())} detections have category ids [{shown}] that are not "
+            f"categories of the ground truth; they are not evaluated (as in pycocotools)",
+            stacklevel=3,
+        )
     dt_cols = {"dt_image": d_img, "dt_cat": d_cat, "dt_box": d_box, "dt_score": d_score}
     return CocoArrays(
         n_images=len(img_ids),
@@ -374,8 +417,14 @@ def evaluate_coco(
         :func:`evaluate_arrays`.
 
     Raises:
-        ValueError: Malformed input (the message names the entry) or an unsupported ``iou_type``.
+        ValueError: Malformed input (the message names the entry), including a NaN or infinite
+            ``bbox``, ``score`` or ``area``: fruitnet rejects these where pycocotools would
+            silently compute with them; or an unsupported ``iou_type``.
         FileNotFoundError: A path that does not exist.
+
+    Warns:
+        UserWarning: Once, for detections whose category is not in the ground truth (their count
+            and category ids); they are left out, as pycocotools leaves them out.
 
     Example:
         >>> gt = {"images": [{"id": 1}], "categories": [{"id": 1, "name": "apple"}],

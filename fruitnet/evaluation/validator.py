@@ -23,12 +23,13 @@ import torch
 import torch.nn as nn
 from torchvision.ops import box_convert
 
-from fruitnet.config import fill_defaults
+from fruitnet.config import check_imgsz, check_thresholds, fill_defaults
 from fruitnet.data.config import load_data_config, resolve_data
 from fruitnet.data.dataset import build_dataset
 from fruitnet.data.letterbox import scale_boxes
 from fruitnet.data.loader import build_dataloader, to_model_input
 from fruitnet.device import resolve_device
+from fruitnet.errors import DataConfigError
 from fruitnet.evaluation.metrics import DetectionMetrics
 from fruitnet.models.checkpoint import load_checkpoint, model_from_checkpoint
 from fruitnet.ops.nms import non_max_suppression
@@ -69,6 +70,9 @@ class Validator:
         conf: NMS confidence floor.
         iou: NMS IoU threshold.
         max_det: Detections kept per image.
+
+    Raises:
+        ConfigError: ``conf`` or ``iou`` not a number in ``[0, 1]``, ``max_det`` below 1.
     """
 
     def __init__(
@@ -86,6 +90,7 @@ class Validator:
         self.conf, self.iou, self.max_det = fill_defaults(
             "train", val_conf=conf, val_iou=iou, max_det=max_det
         )
+        check_thresholds("val", conf=self.conf, iou=self.iou, max_det=self.max_det)
         self.metrics = None
         self.plot_batch: dict[str, Any] | None = None
 
@@ -150,6 +155,14 @@ def _model_from(model_or_weights: nn.Module | str | Path, device: torch.device):
     return model_from_checkpoint(ckpt).fuse().to(device), ckpt
 
 
+def _classes(names: Mapping[int, str], shown: int = 20) -> str:
+    """``3 classes (a, b, c)``; lists longer than ``shown`` end with ``... (N more)``."""
+    values = list(names.values())
+    listed = ", ".join(values[:shown]) + (f", ... ({len(values) - shown} more)" if
+                                          len(values) > shown else "")  # fmt: skip
+    return f"{len(values)} class{'es' if len(values) != 1 else ''} ({listed})"
+
+
 def validate(
     model_or_weights: nn.Module | str | Path,
     data: str | Path | None = None,
@@ -183,7 +196,10 @@ def validate(
 
     Raises:
         CheckpointError: The weights are not a fruitnet checkpoint.
-        DataConfigError: The data YAML or a folder it names is missing.
+        DataConfigError: The data YAML or a folder it names is missing, or its class count
+            differs from the model's (the model's numbers would be reported under other names).
+        ConfigError: ``imgsz`` not an integer in ``[1, 8192]`` (one that is not a multiple of
+            the model stride is rounded up, with a notice), or bad thresholds.
     """
     dev = resolve_device(device)
     model, ckpt = _model_from(model_or_weights, dev)
@@ -192,9 +208,14 @@ def validate(
     if imgsz is None:
         imgsz = int((ckpt or {}).get("imgsz") or train_cfg.get("train", {}).get("imgsz") or 640)
     cfg = load_data_config(data)
+    if len(model.names) != cfg.nc:
+        raise DataConfigError(
+            f"{cfg.source or data}: the model has {_classes(model.names)} but the dataset has "
+            f"{_classes(cfg.names)}; validate with the data YAML the model was trained on"
+        )
     stride = int(model.stride.max())
+    imgsz = check_imgsz(imgsz, stride, "imgsz")
     dataset = build_dataset(cfg, split, imgsz=imgsz, training=False, stride=stride)
     loader = build_dataloader(dataset, batch_size=batch, workers=workers, shuffle=False)
-    names = model.names if len(model.names) == cfg.nc else cfg.names
-    validator = Validator(loader, names, dev, conf, iou, max_det)
+    validator = Validator(loader, model.names, dev, conf, iou, max_det)
     return validator.run(model.to(dev))

@@ -22,6 +22,8 @@ Example:
 
 from __future__ import annotations
 
+import contextlib
+import numbers
 import os
 import warnings
 from pathlib import Path
@@ -31,8 +33,8 @@ import onnx
 import torch
 import torch.nn as nn
 
-from fruitnet.config import fill_defaults
-from fruitnet.errors import ExportError
+from fruitnet.config import check_imgsz, check_thresholds, fill_defaults
+from fruitnet.errors import ConfigError, ExportError
 from fruitnet.export.metadata import build_metadata, write_metadata
 from fruitnet.export.nms_graph import NMS_OUTPUT_FORMAT, NMSWrapper
 from fruitnet.export.quantize import convert_fp16, quantize_int8
@@ -41,15 +43,101 @@ from fruitnet.models.checkpoint import is_model_config, load_model
 from fruitnet.models.model import DetectionModel
 
 DEFAULT_OPSET = 17
+#: Opsets the TorchScript exporter (``dynamo=False``) writes and ONNX Runtime runs for every
+#: shipped model: 11 is the first whose NonMaxSuppression ONNX Runtime runs (at 10 it crashes the
+#: process), 20 the TorchScript exporter's last (``torch.onnx._constants``).
+MIN_OPSET, MAX_OPSET = 11, 20
+#: INT8 needs per-channel ``DequantizeLinear`` (its ``axis`` attribute), which opset 13 added.
+MIN_INT8_OPSET = 13
 INPUT_NAME = "images"
 OUTPUT_NAME = "output0"
 
 
+def _sides(imgsz: Any) -> tuple[Any, Any]:
+    """``(H, W)`` of ``imgsz`` (``H`` or ``(H, W)``), each checked by :func:`check_imgsz`."""
+    if isinstance(imgsz, (tuple, list)):
+        if len(imgsz) not in (1, 2):
+            raise ConfigError(f"imgsz takes H or (H, W), got {imgsz!r}")
+        pair = (imgsz[0], imgsz[-1])
+    else:
+        pair = (imgsz, imgsz)
+    ints = [int(s) if isinstance(s, numbers.Integral) and not isinstance(s, bool) else s
+            for s in pair]  # fmt: skip
+    return check_imgsz(ints[0], 1, "imgsz"), check_imgsz(ints[1], 1, "imgsz")
+
+
 def _imgsz_pair(imgsz: int | tuple[int, int] | list[int], stride: int) -> tuple[int, int]:
-    h, w = (imgsz, imgsz) if isinstance(imgsz, int) else (int(imgsz[0]), int(imgsz[-1]))
-    if h % stride or w % stride or h <= 0 or w <= 0:
-        raise ExportError(f"imgsz {h}x{w} must be positive multiples of the model stride {stride}")
+    h, w = _sides(imgsz)
+    if h % stride or w % stride:
+        raise ExportError(f"imgsz {h}x{w} must be multiples of the model stride {stride}")
     return h, w
+
+
+def _positive(name: str, value: Any) -> None:
+    if isinstance(value, bool) or not isinstance(value, int) or value < 1:
+        raise ExportError(f"{name} must be a positive integer, got {value!r}")
+
+
+def check_options(
+    *,
+    opset: int = DEFAULT_OPSET,
+    batch: int = 1,
+    imgsz: Any = None,
+    conf: float | None = None,
+    iou: float | None = None,
+    max_det: int | None = None,
+    int8: bool = False,
+    calib_images: int | None = None,
+) -> None:
+    """Refuse export settings that cannot give a working model, before any work is done.
+
+    Raises:
+        ExportError: An opset outside :data:`MIN_OPSET`–:data:`MAX_OPSET` (for ``int8`` from
+            :data:`MIN_INT8_OPSET`), or a ``batch`` / ``calib_images`` below 1.
+        ConfigError: ``conf`` / ``iou`` not in ``[0, 1]``, ``max_det`` below 1, or an ``imgsz``
+            side not an integer in ``[1, 8192]``.
+    """
+    if isinstance(opset, bool) or not isinstance(opset, int) or not MIN_OPSET <= opset <= MAX_OPSET:
+        raise ExportError(f"opset {opset!r} is not supported; use {MIN_OPSET} to {MAX_OPSET} "
+                          f"(default {DEFAULT_OPSET})")  # fmt: skip
+    if int8 and opset < MIN_INT8_OPSET:
+        raise ExportError(f"--int8 needs opset {MIN_INT8_OPSET} or later (per-channel "
+                          f"quantisation), got {opset}")  # fmt: skip
+    _positive("batch", batch)
+    if calib_images is not None:
+        _positive("calib_images", calib_images)
+    check_thresholds("export", conf=conf, iou=iou, max_det=max_det)
+    if imgsz is not None:
+        _sides(imgsz)
+
+
+def check_output(out: str | Path, create: bool = False) -> Path:
+    """``out`` as a path a new file can be written to (with ``create``, its folder is made and
+    a file is written there and removed, to be sure).
+
+    Raises:
+        ExportError: ``out`` is a folder, lies under a regular file, or cannot be written.
+    """
+    out = Path(out)
+    if out.is_dir():
+        raise ExportError(f"{out}: is a folder; give the .onnx file to write")
+    existing = next((p for p in out.parents if p.exists()), Path("."))
+    if not existing.is_dir():
+        raise ExportError(f"{out}: cannot write the exported model: {existing} is a file, not a "
+                          "folder")  # fmt: skip
+    if not os.access(existing, os.W_OK | os.X_OK):
+        raise ExportError(f"{out}: cannot write the exported model: {existing} is read-only")
+    if create:
+        probe = out.with_name(f".{out.name}.probe")
+        try:
+            out.parent.mkdir(parents=True, exist_ok=True)
+            probe.touch()
+            probe.unlink()
+        except OSError as err:
+            raise ExportError(
+                f"{out}: cannot write the exported model ({err.strerror or type(err).__name__})"
+            ) from None
+    return out
 
 
 def prepare_for_export(model: nn.Module) -> nn.Module:
@@ -89,7 +177,7 @@ def export_onnx(
         batch: Batch size traced (static unless ``dynamic``).
         dynamic: Dynamic batch/height/width axes.
         nms: Append in-graph NMS (output ``[B, max_det, 6]``).
-        opset: ONNX opset (17–18 recommended).
+        opset: ONNX opset, :data:`MIN_OPSET` to :data:`MAX_OPSET` (default 17).
         conf: NMS score threshold (``nms`` only; default ``predict.conf`` of the defaults).
         iou: NMS IoU threshold (``nms`` only; default ``predict.iou``).
         max_det: Detections per image (``nms`` only; default ``predict.max_det``).
@@ -97,12 +185,18 @@ def export_onnx(
 
     Returns:
         The written path.
+
+    Raises:
+        ExportError: A setting :func:`check_options` refuses, an ``imgsz`` that is not a multiple
+            of the stride, an output :func:`check_output` refuses, or a graph that fails
+            ``onnx.checker`` (a previous file at ``out`` is kept).
+        ConfigError: A threshold or size :func:`check_options` refuses.
     """
     conf, iou, max_det = fill_defaults("predict", conf=conf, iou=iou, max_det=max_det)
+    check_options(opset=opset, batch=batch, conf=conf, iou=iou, max_det=max_det)
     stride = int(max(model.stride.tolist()))
     h, w = _imgsz_pair(imgsz, stride)
-    out = Path(out)
-    out.parent.mkdir(parents=True, exist_ok=True)
+    out = check_output(out, create=True)
     model = prepare_for_export(model)
     graph: nn.Module = NMSWrapper(model, conf, iou, max_det) if nms else model
     # A dynamic graph does not depend on the traced size: trace small (much faster on CPU).
@@ -168,6 +262,8 @@ def export(
     With ``half`` or ``int8`` the float32 graph is exported first (``<stem>.fp32.onnx`` beside
     the output) and converted (:func:`fruitnet.export.quantize.convert_fp16`) or statically
     quantised from the images in ``calib`` (:func:`fruitnet.export.quantize.quantize_int8`).
+    Both are written under temporary names and moved into place once the conversion succeeded: a
+    failed conversion leaves neither behind and keeps the files of a previous export.
 
     Args:
         source: Checkpoint path or model YAML.
@@ -178,8 +274,9 @@ def export(
         nms: In-graph NMS.
         half: Float16 weights and compute (input/output stay float32; decode in float32).
         int8: INT8 static quantisation (needs ``calib``).
-        calib: Folder of calibration images (searched recursively).
-        calib_images: Number of calibration images used.
+        calib: Folder of calibration images (searched recursively; unreadable ones are skipped
+            with a warning).
+        calib_images: Number of calibration images used (readable ones).
         opset: ONNX opset.
         conf: NMS score threshold.
         iou: NMS IoU threshold.
@@ -188,22 +285,39 @@ def export(
 
     Returns:
         Path of the written ``.onnx``.
+
+    Raises:
+        ExportError: Bad settings or output (:func:`export_onnx`), unusable calibration images.
+        ConfigError: A threshold or size :func:`check_options` refuses.
     """
     if int8 and half:
         raise ExportError("choose one of --half and --int8")
     if int8 and not calib:
         raise ExportError("--int8 needs --calib DIR (a folder of calibration images)")
-    loaded = load_model(source, nc=nc)
-    size = imgsz or loaded.imgsz or 640
+    check_options(opset=opset, batch=batch, imgsz=imgsz, conf=conf, iou=iou, max_det=max_det,
+                  int8=int8, calib_images=calib_images if int8 else None)  # fmt: skip
     suffix = "_int8" if int8 else ("_fp16" if half else "")
-    out = Path(out) if out else default_output(source, suffix)
-    fp32 = out.with_name(out.stem + ".fp32.onnx") if (int8 or half) else out
-    export_onnx(
-        loaded.model, fp32, imgsz=size, batch=batch, dynamic=dynamic, nms=nms, opset=opset,
-        conf=conf, iou=iou, max_det=max_det, source=str(source),
-    )  # fmt: skip
-    if not (int8 or half):
+    out = check_output(out if out else default_output(source, suffix))
+    loaded = load_model(source, nc=nc)
+    size = imgsz if imgsz is not None else (loaded.imgsz or 640)
+    options = dict(imgsz=size, batch=batch, dynamic=dynamic, nms=nms, opset=opset, conf=conf,
+                   iou=iou, max_det=max_det, source=str(source))  # fmt: skip
+    new_folders = [p for p in out.parents if not p.exists()]  # deepest first
+    fp32 = out.with_name(out.stem + ".fp32.onnx")
+    partial = out.with_name(f".{out.stem}.fp32.partial.onnx")
+    try:
+        if not (int8 or half):
+            return export_onnx(loaded.model, out, **options)
+        export_onnx(loaded.model, partial, **options)
+        if half:
+            convert_fp16(partial, out)
+        else:
+            quantize_int8(partial, out, calib, n_images=calib_images)
+        os.replace(partial, fp32)
         return out
-    if half:
-        return convert_fp16(fp32, out)
-    return quantize_int8(fp32, out, calib, n_images=calib_images)
+    except BaseException:
+        partial.unlink(missing_ok=True)
+        for folder in new_folders:  # the folders made for this export, if it left them empty
+            with contextlib.suppress(OSError):
+                folder.rmdir()
+        raise

@@ -13,7 +13,10 @@ quantised, except the two stem convolutions (``FLOAT_LAYERS``).
 
 from __future__ import annotations
 
+import contextlib
+import os
 import re
+import sys
 import tempfile
 from collections.abc import Iterator
 from pathlib import Path
@@ -23,7 +26,7 @@ import onnx
 
 from fruitnet.data.images import find_images, read_image
 from fruitnet.data.letterbox import letterbox
-from fruitnet.errors import ExportError
+from fruitnet.errors import ExportError, ImageError
 from fruitnet.export.metadata import read_metadata, write_metadata
 from fruitnet.heads.base import Head
 
@@ -97,6 +100,51 @@ def _toposort(graph: onnx.GraphProto) -> None:
     graph.node.extend(ordered)
 
 
+@contextlib.contextmanager
+def _replacing(out: str | Path) -> Iterator[Path]:
+    """A temporary path beside ``out``, moved onto ``out`` when the block succeeds and removed
+    when it fails: a failed conversion never leaves a half-written model or destroys the last
+    good one."""
+    out = Path(out)
+    tmp = out.with_name(f".{out.stem}.partial{out.suffix or '.onnx'}")
+    try:
+        yield tmp
+        os.replace(tmp, out)
+    finally:
+        tmp.unlink(missing_ok=True)
+
+
+def calibration_images(calib: str | Path, n_images: int) -> list[Path]:
+    """The first ``n_images`` readable images of ``calib`` (recursive, sorted by path).
+
+    Each unreadable one is skipped with a ``warning:`` line on stderr naming it.
+
+    Raises:
+        ExportError: ``calib`` is missing, holds no image, or none of its images can be read.
+    """
+    try:
+        files = find_images(calib, recursive=True)
+    except FileNotFoundError as err:
+        raise ExportError(f"calibration images: {err}") from None
+    good: list[Path] = []
+    bad: list[str] = []
+    for path in files:
+        if len(good) == n_images:
+            break
+        try:
+            read_image(path)
+        except ImageError as err:
+            bad.append(str(err))
+            continue
+        good.append(path)
+    if not good:
+        raise ExportError(f"{calib}: no readable calibration image ({len(bad)} unreadable; "
+                          f"first: {bad[0]})")  # fmt: skip
+    for reason in bad:
+        print(f"warning: skipped calibration image {reason}", file=sys.stderr)
+    return good
+
+
 def convert_fp16(fp32: str | Path, out: str | Path) -> Path:
     """Float16 weights and compute, float32 input/output; the head decode stays float32.
 
@@ -110,10 +158,11 @@ def convert_fp16(fp32: str | Path, out: str | Path) -> Path:
     half = convert_float_to_float16(proto, keep_io_types=True, node_block_list=keep_float)
     _toposort(half.graph)  # the converter appends its Cast nodes at the end
     props = {p.key: p.value for p in proto.metadata_props}
-    onnx.save(half, str(out))
     props.update(half="true")
-    write_metadata(out, props)
-    onnx.checker.check_model(str(out))
+    with _replacing(out) as tmp:
+        onnx.save(half, str(tmp))
+        write_metadata(tmp, props)
+        onnx.checker.check_model(str(tmp))
     return Path(out)
 
 
@@ -132,8 +181,8 @@ def quantize_int8(
     Args:
         fp32: Float32 ``.onnx`` written by :func:`fruitnet.export.onnx_export.export_onnx`.
         out: INT8 ``.onnx`` to write.
-        calib: Folder of calibration images.
-        n_images: Calibration images used (the first ``n_images``, sorted by path).
+        calib: Folder of calibration images (:func:`calibration_images`).
+        n_images: Calibration images used (the first ``n_images`` readable ones, sorted by path).
         per_channel: Per-output-channel weight scales.
         keep_decode_float: Leave the head's decode and NMS in float (module docstring).
         float_layers: Model layers kept in float: by default the two stem convolutions, whose
@@ -142,7 +191,12 @@ def quantize_int8(
         method: Calibration: ``minmax``, ``entropy`` or ``percentile``.
 
     Returns:
-        ``out``, with the float model's metadata plus ``int8: true``.
+        ``out``, with the float model's metadata plus ``int8: true``; written under a temporary
+        name and moved into place once checked (a failure keeps a previous ``out``).
+
+    Raises:
+        ExportError: Unusable calibration images (:func:`calibration_images`), an unknown
+            ``method``, or ``n_images`` below 1.
     """
     from onnxruntime.quantization import CalibrationMethod, QuantFormat, QuantType, quantize_static
     from onnxruntime.quantization.shape_inference import quant_pre_process
@@ -154,14 +208,13 @@ def quantize_int8(
     }
     if method not in methods:
         raise ExportError(f"unknown calibration method {method!r}; use {', '.join(methods)}")
+    if isinstance(n_images, bool) or not isinstance(n_images, int) or n_images < 1:
+        raise ExportError(f"calib_images must be a positive integer, got {n_images!r}")
     meta = read_metadata(fp32)
-    try:
-        images = find_images(calib, recursive=True, limit=n_images)
-    except FileNotFoundError as err:
-        raise ExportError(f"calibration images: {err}") from None
+    images = calibration_images(calib, n_images)
     imgsz = (int(meta["imgsz"][0]), int(meta["imgsz"][-1]))
     out = Path(out)
-    with tempfile.TemporaryDirectory() as tmp:
+    with tempfile.TemporaryDirectory() as tmp, _replacing(out) as partial:
         prepared = Path(tmp) / "prepared.onnx"
         quant_pre_process(str(fp32), str(prepared), skip_symbolic_shape=True)
         proto = onnx.load(str(prepared))
@@ -171,7 +224,7 @@ def quantize_int8(
         ) + layer_nodes(proto, tuple(float_layers))
         quantize_static(
             str(prepared),
-            str(out),
+            str(partial),
             _CalibrationReader(images, imgsz, input_name),
             quant_format=QuantFormat.QDQ,
             per_channel=per_channel,
@@ -180,8 +233,8 @@ def quantize_int8(
             nodes_to_exclude=exclude,
             calibrate_method=methods[method],
         )
-    props = {p.key: p.value for p in onnx.load(str(fp32)).metadata_props}
-    props.update(int8="true", calib_images=str(len(images)), calib_method=method)
-    write_metadata(out, props)
-    onnx.checker.check_model(str(out))
+        props = {p.key: p.value for p in onnx.load(str(fp32)).metadata_props}
+        props.update(int8="true", calib_images=str(len(images)), calib_method=method)
+        write_metadata(partial, props)
+        onnx.checker.check_model(str(partial))
     return out

@@ -20,7 +20,8 @@ import numpy as np
 from scipy.optimize import linear_sum_assignment
 
 from fruitnet.harvest.camera import Intrinsics, box_centre_depth, robust_depth
-from fruitnet.harvest.transforms import apply_transform
+from fruitnet.harvest.inputs import drop_non_finite, is_finite
+from fruitnet.harvest.transforms import check_transform, try_apply_transform
 
 __all__ = ["CalyxPose", "box_center", "calyx_pose", "contour_line_points", "match_calyces"]
 
@@ -40,7 +41,8 @@ class CalyxPose:
         grasp_cam_mm: Grasp points in the camera frame (mm).
         grasp_base_mm: Grasp points in the robot base frame (mm).
         vector_base_mm: Pose vector rotated into the base frame.
-        valid: True when the 2-D pose exists.
+        valid: True when the 2-D pose exists (every number in a valid pose is finite: a value
+            that cannot be computed finitely is ``None`` and the reason says why).
         reason: Why something is missing (empty when everything asked for was computed).
     """
 
@@ -80,12 +82,14 @@ def _ellipse_line(box: np.ndarray, origin: np.ndarray, direction: np.ndarray) ->
     o = (origin - box_center(box)) / (a, b)
     d = direction / (a, b)
     qa, qb, qc = d @ d, 2 * o @ d, o @ o - 1
-    disc = qb * qb - 4 * qa * qc
-    if disc < 0 or qa == 0:
-        return None
-    root = np.sqrt(disc)
-    ts = np.array([(-qb + root) / (2 * qa), (-qb - root) / (2 * qa)])
-    return origin + ts[:, None] * direction
+    with np.errstate(over="ignore", invalid="ignore"):  # huge coordinates: caught below
+        disc = qb * qb - 4 * qa * qc
+        if not np.isfinite(disc) or disc < 0 or qa == 0:
+            return None
+        root = np.sqrt(disc)
+        ts = np.array([(-qb + root) / (2 * qa), (-qb - root) / (2 * qa)])
+        points = origin + ts[:, None] * direction
+    return points if np.isfinite(points).all() else None
 
 
 def contour_line_points(
@@ -119,7 +123,8 @@ def contour_line_points(
     t_neg = t[ok & (t < 0)].min()
     # the contour runs through pixel centres; push out half a pixel to the mask's outer edge
     t_pos, t_neg = t_pos + 0.5, t_neg - 0.5
-    return origin + np.array([t_pos, t_neg])[:, None] * direction
+    points = origin + np.array([t_pos, t_neg])[:, None] * direction
+    return points if np.isfinite(points).all() else None
 
 
 def calyx_pose(
@@ -146,18 +151,35 @@ def calyx_pose(
             depth); default: median box depth plus the fruit radius.
 
     Returns:
-        A :class:`CalyxPose`, invalid with a reason for degenerate input.
+        A :class:`CalyxPose`, invalid with a reason for degenerate or non-finite input (boxes,
+        ``fruit_center``). A ``fruit_depth_mm`` that is not a positive finite depth, or 3-D
+        values that overflow, leave the 3-D outputs ``None`` with the reason.
+
+    Raises:
+        ValueError: when ``cam_to_base`` is not a finite 4×4 transform.
     """
+    if cam_to_base is not None:
+        cam_to_base = check_transform(cam_to_base, "calyx_pose: cam_to_base")
     fb = np.asarray(fruit_box, np.float64).reshape(-1)
     cb = np.asarray(calyx_box, np.float64).reshape(-1)
     if fb.size != 4 or cb.size != 4 or not (np.isfinite(fb).all() and np.isfinite(cb).all()):
         return CalyxPose(reason="boxes must be 4 finite numbers x1, y1, x2, y2")
     if fb[2] - fb[0] < 1 or fb[3] - fb[1] < 1:
         return CalyxPose(reason="empty fruit box")
-    fc = box_center(fb) if fruit_center is None else np.asarray(fruit_center, np.float64)
+    if fruit_center is None:
+        fc = box_center(fb)
+    else:
+        fc = np.asarray(fruit_center, np.float64).reshape(-1)
+        if fc.size != 2 or not np.isfinite(fc).all():
+            return CalyxPose(
+                reason=f"fruit_center must be 2 finite numbers u, v, got {fc.tolist()}"
+            )
     cc = box_center(cb)
-    vec = fc - cc
-    length = float(np.hypot(*vec))
+    with np.errstate(over="ignore", invalid="ignore"):
+        vec = fc - cc
+        length = float(np.hypot(*vec))
+    if not (np.isfinite(fc).all() and np.isfinite(cc).all() and np.isfinite(length)):
+        return CalyxPose(reason="box coordinates too large: the pose vector overflows float64")
     out = CalyxPose(
         fruit_center_px=(float(fc[0]), float(fc[1])), calyx_center_px=(float(cc[0]), float(cc[1]))
     )
@@ -184,8 +206,14 @@ def calyx_pose(
         out.grasp_px = grasp.tolist()
     if depth is not None or fruit_depth_mm is not None:
         reasons += _add_3d(out, fb, cb, grasp, depth, camera, cam_to_base, fruit_depth_mm)
+        dropped = drop_non_finite(out, _3D_FIELDS)
+        if dropped:
+            reasons.append(f"{', '.join(dropped)} overflow float64: left out")
     out.reason = "; ".join(reasons)
     return out
+
+
+_3D_FIELDS = ("vector_cam_mm", "grasp_cam_mm", "grasp_base_mm", "vector_base_mm")
 
 
 def _add_3d(
@@ -201,25 +229,29 @@ def _add_3d(
     if camera is None:
         return ["3-D pose needs camera intrinsics"]
     z_fruit = fruit_depth_mm
+    if z_fruit is not None and not (is_finite(z_fruit) and z_fruit > 0):
+        return [f"fruit_depth_mm must be a positive finite depth, got {z_fruit}: no 3-D outputs"]
     if z_fruit is None and depth is not None:
         z_fruit = box_centre_depth(depth, fb, camera.focal)
     if z_fruit is None:
         return ["no valid depth on the fruit"]
-    fruit_cam = camera.pixel_to_camera(np.array(out.fruit_center_px), z_fruit)
-    reasons = []
-    if grasp is not None:
-        grasp_cam = camera.pixel_to_camera(grasp, z_fruit)
-        out.grasp_cam_mm = grasp_cam.tolist()
-        if cam_to_base is not None:
-            out.grasp_base_mm = apply_transform(cam_to_base, grasp_cam).tolist()
-    z_calyx = None if depth is None else robust_depth(depth, cb, central=0.6, min_valid=1)
-    if z_calyx is None:
-        reasons.append("no valid depth on the calyx: no 3-D pose vector")
-    else:
-        vec = fruit_cam - camera.pixel_to_camera(np.array(out.calyx_center_px), z_calyx)
-        out.vector_cam_mm = vec.tolist()
-        if cam_to_base is not None:
-            out.vector_base_mm = (np.asarray(cam_to_base)[:3, :3] @ vec).tolist()
+    with np.errstate(over="ignore", invalid="ignore"):  # overflow is dropped by the caller
+        fruit_cam = camera.pixel_to_camera(np.array(out.fruit_center_px), z_fruit)
+        reasons = []
+        if grasp is not None:
+            grasp_cam = camera.pixel_to_camera(grasp, z_fruit)
+            out.grasp_cam_mm = grasp_cam.tolist()
+            if cam_to_base is not None and np.isfinite(grasp_cam).all():
+                base = try_apply_transform(cam_to_base, grasp_cam)
+                out.grasp_base_mm = None if base is None else base.tolist()
+        z_calyx = None if depth is None else robust_depth(depth, cb, central=0.6, min_valid=1)
+        if z_calyx is None:
+            reasons.append("no valid depth on the calyx: no 3-D pose vector")
+        else:
+            vec = fruit_cam - camera.pixel_to_camera(np.array(out.calyx_center_px), z_calyx)
+            out.vector_cam_mm = vec.tolist()
+            if cam_to_base is not None:
+                out.vector_base_mm = (cam_to_base[:3, :3] @ vec).tolist()
     return reasons
 
 
@@ -233,20 +265,33 @@ def match_calyces(
     than ``max_gap · r_fruit`` outside the box are not allowed. ``r_fruit`` is half the box's
     longer side.
 
+    Boxes holding NaN or infinity (and pairs whose cost overflows) are never matched.
+
     Returns:
         ``(fruit_index, calyx_index)`` pairs, sorted by fruit index.
+
+    Raises:
+        ValueError: when ``max_gap`` is NaN or negative.
     """
+    if not max_gap >= 0:
+        raise ValueError(f"match_calyces: max_gap must be a number >= 0, got {max_gap}")
     fb = np.asarray(fruit_boxes, np.float64).reshape(-1, 4)
     cb = np.asarray(calyx_boxes, np.float64).reshape(-1, 4)
     if not len(fb) or not len(cb):
         return []
-    fc, cc = box_center(fb), box_center(cb)
-    radius = np.maximum(np.maximum(fb[:, 2] - fb[:, 0], fb[:, 3] - fb[:, 1]) / 2, 1e-6)
-    dist = np.hypot(*(cc[None] - fc[:, None]).transpose(2, 0, 1)) / radius[:, None]
-    gx = np.maximum(np.maximum(fb[:, None, 0] - cc[None, :, 0], cc[None, :, 0] - fb[:, None, 2]), 0)
-    gy = np.maximum(np.maximum(fb[:, None, 1] - cc[None, :, 1], cc[None, :, 1] - fb[:, None, 3]), 0)
-    gap = np.hypot(gx, gy) / radius[:, None]
-    cost = dist + (gap > 0)
-    allowed = gap <= max_gap
+    with np.errstate(over="ignore", invalid="ignore"):  # non-finite pairs are not allowed below
+        fc, cc = box_center(fb), box_center(cb)
+        radius = np.maximum(np.maximum(fb[:, 2] - fb[:, 0], fb[:, 3] - fb[:, 1]) / 2, 1e-6)
+        dist = np.hypot(*(cc[None] - fc[:, None]).transpose(2, 0, 1)) / radius[:, None]
+        gx = np.maximum(
+            np.maximum(fb[:, None, 0] - cc[None, :, 0], cc[None, :, 0] - fb[:, None, 2]), 0
+        )
+        gy = np.maximum(
+            np.maximum(fb[:, None, 1] - cc[None, :, 1], cc[None, :, 1] - fb[:, None, 3]), 0
+        )
+        gap = np.hypot(gx, gy) / radius[:, None]
+        cost = dist + (gap > 0)
+    finite = np.isfinite(fb).all(1)[:, None] & np.isfinite(cb).all(1)[None, :]
+    allowed = (gap <= max_gap) & finite & np.isfinite(cost)
     rows, cols = linear_sum_assignment(np.where(allowed, cost, 1e6))
     return sorted((int(r), int(c)) for r, c in zip(rows, cols) if allowed[r, c])

@@ -29,24 +29,38 @@ def robust_depth(
     """Median of the valid depths in the central part of a box.
 
     Args:
-        depth: ``[H, W]`` depth map in mm (uint16 or float); 0 and NaN are holes.
+        depth: ``[H, W]`` depth map in mm (uint16 or float); 0, NaN and inf are holes.
         box: ``x1, y1, x2, y2`` in pixels.
         central: Side fraction of the box kept around its centre (0.5 keeps the middle quarter of
             the area, which for a round fruit stays on the fruit surface).
         min_valid: Fewest valid pixels needed.
 
     Returns:
-        The median depth in mm, or ``None`` when the region is empty or has too few valid pixels.
+        The median depth in mm (finite, positive), or ``None`` when the box is not finite, the
+        region is empty or has too few valid pixels, or the median overflows float64.
+
+    Raises:
+        ValueError: for a depth that is not a 2-D map, a ``central`` that is not a finite number
+            > 0, or a ``min_valid`` that is NaN or negative.
     """
+    depth = np.asarray(depth)
+    if depth.ndim < 2:
+        raise ValueError(f"robust_depth: depth must be an [H, W] map, got shape {depth.shape}")
+    if not (np.isfinite(central) and central > 0):
+        raise ValueError(f"robust_depth: central must be a finite fraction > 0, got {central}")
+    if not min_valid >= 0:
+        raise ValueError(f"robust_depth: min_valid must be a number >= 0, got {min_valid}")
     region = _central_region(depth.shape[:2], box, central)
     if region is None:
         return None
     y1, y2, x1, x2 = region
-    patch = np.asarray(depth[y1:y2, x1:x2])
+    patch = depth[y1:y2, x1:x2]
     values = patch[valid_depth(patch)]
-    if values.size < min_valid:
+    if values.size == 0 or values.size < min_valid:
         return None
-    return float(np.median(values))
+    with np.errstate(over="ignore"):
+        z = float(np.median(values))
+    return z if np.isfinite(z) else None
 
 
 def box_centre_depth(
@@ -58,13 +72,24 @@ def box_centre_depth(
     (``r`` pixels, half the mean box side) the median surface depth over a central square of half
     side ``central · r`` is ``Z_c - κ R`` with ``κ`` the median of ``√(1 - ρ²)`` over that square
     (0.917 for ``central = 0.5``); with ``R = r Z_c / f``, ``Z_c = Z_s / (1 - κ r / f)``.
+
+    Returns:
+        The centre depth in mm (finite, positive), or ``None`` as :func:`robust_depth`.
+
+    Raises:
+        ValueError: for a ``focal`` that is not a finite number > 0, and as
+            :func:`robust_depth`.
     """
+    if not (np.isfinite(focal) and focal > 0):
+        raise ValueError(f"box_centre_depth: focal must be a finite length > 0 px, got {focal}")
     surface = robust_depth(depth, box, central)
     if surface is None:
         return None
     b = np.asarray(box, np.float64).reshape(-1)
-    half = 0.25 * (abs(b[2] - b[0]) + abs(b[3] - b[1]))
-    return surface / (1.0 - min(_sphere_kappa(round(central, 4)) * half / focal, 0.5))
+    with np.errstate(over="ignore", invalid="ignore"):
+        half = 0.25 * (abs(b[2] - b[0]) + abs(b[3] - b[1]))
+        z = surface / (1.0 - min(_sphere_kappa(round(central, 4)) * half / focal, 0.5))
+    return z if np.isfinite(z) else None
 
 
 @lru_cache(maxsize=16)
@@ -82,13 +107,18 @@ def _central_region(
     b = np.asarray(box, np.float64).reshape(-1)
     if b.size != 4 or not np.all(np.isfinite(b)):
         return None
-    cx, cy = (b[0] + b[2]) / 2, (b[1] + b[3]) / 2
-    hw = max(abs(b[2] - b[0]) * central / 2, 0.5)
-    hh = max(abs(b[3] - b[1]) * central / 2, 0.5)
-    x1, x2 = int(np.floor(cx - hw + 0.5)), int(np.floor(cx + hw + 0.5))
-    y1, y2 = int(np.floor(cy - hh + 0.5)), int(np.floor(cy + hh + 0.5))
-    x1, y1 = max(x1, 0), max(y1, 0)
-    x2, y2 = min(x2, shape[1]), min(y2, shape[0])
+    with np.errstate(over="ignore", invalid="ignore"):  # huge boxes are clipped below
+        cx, cy = (b[0] + b[2]) / 2, (b[1] + b[3]) / 2
+        hw = max(abs(b[2] - b[0]) * central / 2, 0.5)
+        hh = max(abs(b[3] - b[1]) * central / 2, 0.5)
+        edges = np.array([cx - hw + 0.5, cx + hw + 0.5, cy - hh + 0.5, cy + hh + 0.5])
+    if np.isnan(edges).any():
+        return None
+    # clip before int(): the edges of an overflowing box are ±inf and clip to the image
+    ex = np.clip(edges[:2], 0, shape[1])
+    ey = np.clip(edges[2:], 0, shape[0])
+    x1, x2 = int(np.floor(ex[0])), int(np.floor(ex[1]))
+    y1, y2 = int(np.floor(ey[0])), int(np.floor(ey[1]))
     if x2 <= x1 or y2 <= y1:
         return None
     return y1, y2, x1, x2

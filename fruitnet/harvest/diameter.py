@@ -28,6 +28,7 @@ import numpy as np
 from fruitnet.harvest.camera import Intrinsics, valid_depth
 from fruitnet.harvest.circlefit import ransac_circle, sigmoid_refine
 from fruitnet.harvest.edges import EdgeParams, EdgePoints, extract_edges, mask_edges
+from fruitnet.harvest.inputs import as_uint8_image, check_fields, drop_non_finite
 
 __all__ = [
     "DiameterParams",
@@ -42,7 +43,8 @@ __all__ = [
 
 @dataclass
 class DiameterParams:
-    """Parameters of :func:`estimate_diameter`.
+    """Parameters of :func:`estimate_diameter` (the constructor refuses NaN, inf and out-of-range
+    values with a ``ValueError`` naming the field).
 
     Attributes:
         margin: ROI margin around the box, as a fraction of the box side.
@@ -68,7 +70,7 @@ class DiameterParams:
         mask_center_slack: ``center_slack`` for mask contours.
         mask_min_inlier_ratio: ``min_inlier_ratio`` for mask contours.
         depth_reference: ``"centre"`` (sphere-corrected, default) or ``"surface"`` (Zhu et al.).
-        depth_radius: Normalised radius of the disc whose depths are used.
+        depth_radius: Normalised radius of the disc whose depths are used, in ``(0, 1]``.
         min_depth_pixels: Fewest valid depth pixels needed for a millimetre value.
     """
 
@@ -94,6 +96,38 @@ class DiameterParams:
     depth_radius: float = 0.7
     min_depth_pixels: int = 5
 
+    def __post_init__(self) -> None:
+        check_fields(
+            self,
+            finite=("min_inlier_ratio", "center_slack", "mask_outside", "mask_min_inlier_ratio"),
+            positive=("epsilon", "mask_radius_max"),
+            non_negative=("margin", "alpha", "radius_range", "mask_center_slack"),
+            integers={
+                "iterations": 1,
+                "refine_rounds": 0,
+                "min_points": 3,
+                "max_score_points": 1,
+                "min_depth_pixels": 1,
+            },
+        )
+        if not 0 < self.depth_radius <= 1:  # NaN fails too
+            raise ValueError(
+                f"DiameterParams: depth_radius must be in (0, 1], got {self.depth_radius}"
+            )
+        if len(self.radius_range) != 2 or self.radius_range[0] > self.radius_range[1]:
+            raise ValueError(
+                f"DiameterParams: radius_range must be (lo, hi), got {self.radius_range}"
+            )
+        if self.source not in ("edges", "mask"):
+            raise ValueError(
+                f"DiameterParams: source must be 'edges' or 'mask', got {self.source!r}"
+            )
+        if self.depth_reference not in ("centre", "surface"):
+            raise ValueError(
+                "DiameterParams: depth_reference must be 'centre' or 'surface', "
+                f"got {self.depth_reference!r}"
+            )
+
 
 @dataclass
 class DiameterResult:
@@ -110,7 +144,8 @@ class DiameterResult:
             inliers: 1 when the whole contour was seen, about ``1 - occluded arc``.
         n_points: Edge points found in the ROI.
         channel: Channel the edges were taken from.
-        valid: True when a plausible circle was fitted.
+        valid: True when a plausible circle was fitted (every number of a valid result is
+            finite; a millimetre value that cannot be is ``None``, with ``mm_reason``).
         reason: Why the circle is invalid (empty when valid).
         mm_reason: Why ``diameter_mm`` is missing (empty when present or not asked).
     """
@@ -152,7 +187,11 @@ def clip_box(box: np.ndarray, shape: tuple[int, ...]) -> tuple[np.ndarray | None
     b = np.asarray(box, np.float64).reshape(-1)
     if b.size != 4 or not np.all(np.isfinite(b)):
         return None, "box must be 4 finite numbers x1, y1, x2, y2"
-    if b[2] - b[0] < 1 or b[3] - b[1] < 1:
+    with np.errstate(over="ignore"):
+        size = b[2:] - b[:2]
+    if not np.isfinite(size).all():
+        return None, "box too large: its size overflows float64"
+    if size[0] < 1 or size[1] < 1:
         return None, "empty box"
     h, w = shape[:2]
     if b[2] <= 0 or b[3] <= 0 or b[0] >= w or b[1] >= h:
@@ -171,9 +210,12 @@ def estimate_diameter(
     """Fit the fruit's circular contour inside ``box`` and measure its diameter.
 
     Args:
-        image: ``[H, W, 3]`` uint8 RGB frame (or ``[H, W]`` grey).
+        image: ``[H, W, 3]`` RGB frame (or ``[H, W]`` grey): uint8; uint16 (full range, scaled
+            to uint8) and float (``[0, 1]`` or ``[0, 255]``) are converted, see
+            :func:`~fruitnet.harvest.inputs.as_uint8_image`. Other dtypes, NaN/inf or values out
+            of range give an invalid result with the reason.
         box: ``x1, y1, x2, y2`` in image pixels.
-        depth: Optional ``[H, W]`` depth map in mm aligned with ``image`` (0/NaN = hole).
+        depth: Optional ``[H, W]`` depth map in mm aligned with ``image`` (0/NaN/inf = hole).
         intrinsics: Camera intrinsics, needed for millimetres.
         params: Method parameters.
         mask: Optional ``[H, W]`` bool visible-fruit mask; restricts the depth pixels used for
@@ -184,6 +226,9 @@ def estimate_diameter(
         A :class:`DiameterResult`; invalid (with a reason) instead of raising on bad input.
     """
     p = params or DiameterParams()
+    image, why = as_uint8_image(image)
+    if image is None:
+        return DiameterResult(reason=why)
     b, why = clip_box(box, image.shape)
     if b is None:
         return DiameterResult(reason=why)
@@ -198,6 +243,8 @@ def estimate_diameter(
         edges = extract_edges(np.ascontiguousarray(image[y1:y2, x1:x2]), p.edges)
     result = DiameterResult(n_points=len(edges.points), channel=edges.channel)
     _fit_circle(result, edges, b, (x1, y1), p)
+    if result.valid and drop_non_finite(result, ("center_px", "radius_px", "diameter_px")):
+        result.valid, result.reason = False, "the fitted circle is not finite"
     if result.valid and depth is not None:
         _add_millimetres(result, np.asarray(depth), image.shape[:2], intrinsics, p, mask)
     return result
@@ -312,15 +359,19 @@ def fruit_depth(
         raise ValueError(f"depth reference must be 'centre' or 'surface', got {reference!r}")
     h, w = depth.shape[:2]
     reach = radius * depth_radius
-    x1, x2 = max(int(np.floor(center[0] - reach)), 0), min(int(np.ceil(center[0] + reach)) + 1, w)
-    y1, y2 = max(int(np.floor(center[1] - reach)), 0), min(int(np.ceil(center[1] + reach)) + 1, h)
+    # clipped before int(), so that a huge reach covers the image instead of overflowing
+    x1, x2 = int(max(np.floor(center[0] - reach), 0)), int(min(np.ceil(center[0] + reach) + 1, w))
+    y1, y2 = int(max(np.floor(center[1] - reach), 0)), int(min(np.ceil(center[1] + reach) + 1, h))
     if x2 <= x1 or y2 <= y1:
         return None
-    step = max(1, int(reach // 24))  # depth is smooth: about 50 x 50 samples are plenty
+    # depth is smooth: about 50 x 50 samples are plenty (a step beyond the image samples the
+    # same single pixel, and keeps a huge reach from overflowing the index grid)
+    step = max(1, int(min(reach // 24, max(h, w))))
     patch = np.asarray(depth[y1:y2:step, x1:x2:step], np.float64)
     yy, xx = np.ogrid[y1:y2:step, x1:x2:step]
     rho2 = ((xx - center[0]) ** 2 + (yy - center[1]) ** 2) / max(radius, 1e-9) ** 2
-    use = valid_depth(patch) & (rho2 < depth_radius**2)
+    within = depth_radius**2 if depth_radius < 1e150 else np.inf  # float ** overflow raises
+    use = valid_depth(patch) & (rho2 < within)
     if mask is not None:
         on_fruit = use & np.asarray(mask[y1:y2:step, x1:x2:step], bool)
         if on_fruit.sum() >= min_pixels:
@@ -328,10 +379,15 @@ def fruit_depth(
     if use.sum() < min_pixels:
         return None
     z = patch[use]
-    if reference == "surface":
-        return float(np.median(z))
-    scale = 1.0 - (radius / focal) * np.sqrt(np.clip(1.0 - rho2[use], 0.0, 1.0))
-    return float(np.median(z / scale))
+    with np.errstate(over="ignore"):  # huge depths: the caller checks the result is finite
+        if reference == "surface":
+            return float(np.median(z))
+        scale = 1.0 - (radius / focal) * np.sqrt(np.clip(1.0 - rho2[use], 0.0, 1.0))
+        # scale <= 0 only when the fruit would span more than the camera's view (r >= f):
+        # the sphere model has no centre depth there
+        if (scale <= 0).any():
+            return None
+        return float(np.median(z / scale))
 
 
 def _add_millimetres(
@@ -361,5 +417,11 @@ def _add_millimetres(
     if z is None:
         result.mm_reason = "no valid depth on the fruit"
         return
-    result.depth_mm = z
-    result.diameter_mm = result.diameter_px * z / intrinsics.focal
+    if not (np.isfinite(z) and z > 0):
+        result.mm_reason = f"fruit depth {z} mm is not a positive finite number"
+        return
+    diameter_mm = result.diameter_px * z / intrinsics.focal
+    if not (np.isfinite(diameter_mm) and diameter_mm > 0):
+        result.mm_reason = f"diameter {diameter_mm} mm is not a positive finite number"
+        return
+    result.depth_mm, result.diameter_mm = z, diameter_mm

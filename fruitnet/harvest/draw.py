@@ -20,11 +20,14 @@ def _pt(xy) -> tuple[int, int]:
 
 
 def draw_records(image: np.ndarray, records: list[FruitRecord]) -> np.ndarray:
-    """A copy of the RGB ``image`` with every record drawn on it."""
+    """A copy of the RGB ``image`` with every valid record drawn on it (an invalid record's box
+    may not be finite)."""
     out = np.ascontiguousarray(image.copy())
     scale = max(out.shape[:2]) / 640
     thick = max(1, int(round(1.5 * scale)))
     for rec in records:
+        if not rec.valid:
+            continue
         x1, y1, x2, y2 = rec.box
         cv2.rectangle(out, _pt((x1, y1)), _pt((x2, y2)), _BOX, thick)
         if rec.diameter_px is not None and rec.center_px is not None:

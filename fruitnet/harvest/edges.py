@@ -18,6 +18,8 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
+from fruitnet.harvest.inputs import check_fields
+
 __all__ = [
     "EdgeParams",
     "EdgePoints",
@@ -32,7 +34,8 @@ _CHANNELS = ("gray", "lab_a", "lab_b")
 
 @dataclass
 class EdgeParams:
-    """Parameters of :func:`extract_edges`.
+    """Parameters of :func:`extract_edges` (NaN, inf and out-of-range values are refused with a
+    ``ValueError`` naming the field).
 
     Attributes:
         channel: ``"multi"`` (grey and two colour-opponent channels pooled), ``"gray"``
@@ -68,6 +71,24 @@ class EdgeParams:
     low_ratio: float = 0.4
     subpixel: bool = True
     subpixel_max_size: int = 80
+
+    def __post_init__(self) -> None:
+        check_fields(
+            self,
+            finite=("min_high", "noise_factor"),
+            positive=("clahe_clip",),
+            non_negative=("blur_sigma", "canny_low", "canny_high", "low_ratio"),
+            integers={"clahe_tiles": 1, "blur_kernel": 1, "subpixel_max_size": 0},
+        )
+        if not 0 <= self.high_percentile <= 100:  # NaN fails too
+            raise ValueError(
+                f"EdgeParams: high_percentile must be in [0, 100], got {self.high_percentile}"
+            )
+        if self.channel not in ("multi", *_CHANNELS, "auto"):
+            raise ValueError(
+                f"EdgeParams: channel must be one of {('multi', *_CHANNELS, 'auto')}, "
+                f"got {self.channel!r}"
+            )
 
 
 @dataclass
@@ -147,6 +168,12 @@ def extract_edges(roi_rgb: np.ndarray, params: EdgeParams | None = None) -> Edge
     return EdgePoints(pts, normals, used)
 
 
+# Sobel-3 L2 gradient magnitudes of uint8 channels stay below 4 · 255 · √2 ≈ 1443: a Canny
+# threshold above that finds no edge either way, and clamping keeps OpenCV's integer
+# (squared) thresholds from overflowing for huge parameter values
+_MAX_THRESHOLD = 2048.0
+
+
 def _high_threshold(magnitude: np.ndarray, p: EdgeParams) -> float:
     """Canny high threshold: ``high_percentile`` of the magnitudes, at least ``noise_factor``
     times their median and ``min_high`` (percentiles from an integer histogram, which is an
@@ -170,7 +197,9 @@ def _multi_edges(chans: np.ndarray, p: EdgeParams) -> tuple[np.ndarray, np.ndarr
     """
     h, w, n = chans.shape
     tiles = max(1, min(p.clahe_tiles, h // 8, w // 8))
-    clahe = cv2.createCLAHE(clipLimit=p.clahe_clip, tileGridSize=(tiles, tiles))
+    # a clip limit of 256 already clips nothing (limit · tile area / 256 bins >= tile area);
+    # beyond, OpenCV's integer limit would overflow
+    clahe = cv2.createCLAHE(clipLimit=min(p.clahe_clip, 256.0), tileGridSize=(tiles, tiles))
     k = p.blur_kernel | 1
     eq = cv2.merge([clahe.apply(np.ascontiguousarray(chans[..., i])) for i in range(n)])
     blur = cv2.GaussianBlur(eq, (k, k), p.blur_sigma)
@@ -180,8 +209,8 @@ def _multi_edges(chans: np.ndarray, p: EdgeParams) -> tuple[np.ndarray, np.ndarr
     magnitude = np.sqrt(gx * gx + gy * gy)
     found = []
     for c in range(n):
-        high = _high_threshold(magnitude[..., c], p)
-        low = p.low_ratio * high if p.canny_low is None else p.canny_low
+        high = min(_high_threshold(magnitude[..., c], p), _MAX_THRESHOLD)
+        low = min(p.low_ratio * high if p.canny_low is None else p.canny_low, _MAX_THRESHOLD)
         edges = cv2.Canny(
             np.ascontiguousarray(dx[..., c]),
             np.ascontiguousarray(dy[..., c]),
@@ -212,10 +241,11 @@ def _multi_edges(chans: np.ndarray, p: EdgeParams) -> tuple[np.ndarray, np.ndarr
 def _subpixel(pts: np.ndarray, normals: np.ndarray, magnitude: np.ndarray) -> np.ndarray:
     """Shift each point to the parabolic peak of the gradient magnitude along its normal."""
     samples = np.concatenate([pts - normals, pts, pts + normals]).astype(np.float32)
+    # maps of 3 rows (not one row of 3N): OpenCV's remap needs fewer than 32767 columns
     vals = cv2.remap(
         magnitude,
-        samples[:, 0].reshape(1, -1),
-        samples[:, 1].reshape(1, -1),
+        samples[:, 0].reshape(3, -1),
+        samples[:, 1].reshape(3, -1),
         cv2.INTER_LINEAR,
         borderMode=cv2.BORDER_REPLICATE,
     ).reshape(3, -1)

@@ -36,6 +36,7 @@ import cv2
 import numpy as np
 
 from fruitnet.harvest.diameter import DiameterParams, clip_box, estimate_diameter
+from fruitnet.harvest.inputs import as_uint8_image, check_fields, is_finite
 
 __all__ = [
     "OcclusionCalibration",
@@ -53,7 +54,8 @@ RED_HUES = ((0, 15), (165, 180))
 
 @dataclass
 class OcclusionParams:
-    """Parameters of :func:`occlusion_rate`.
+    """Parameters of :func:`occlusion_rate` (NaN, inf and out-of-range values are refused with a
+    ``ValueError`` naming the field).
 
     Attributes:
         hue_ranges: Fruit hue intervals (OpenCV hue 0..180, inclusive); red by default, e.g.
@@ -86,6 +88,23 @@ class OcclusionParams:
     circle: str = "fit"
     diameter: DiameterParams | None = None
 
+    def __post_init__(self) -> None:
+        check_fields(
+            self,
+            finite=("k", "alpha_r1", "alpha_r2", "hue_ranges", "s_range", "v_range"),
+            non_negative=("weights",),
+            unit=("pivot", "negligible", "negligible_value"),
+        )
+        if len(self.weights) != 2 or not sum(self.weights) > 0:
+            raise ValueError(
+                f"OcclusionParams: weights must be two numbers >= 0 with a positive sum, "
+                f"got {self.weights}"
+            )
+        if self.circle not in ("fit", "enclosing"):
+            raise ValueError(
+                f"OcclusionParams.circle must be 'fit' or 'enclosing', got {self.circle!r}"
+            )
+
 
 @dataclass
 class OcclusionResult:
@@ -115,8 +134,16 @@ class OcclusionResult:
 
 
 def fruit_colour_mask(rgb: np.ndarray, params: OcclusionParams | None = None) -> np.ndarray:
-    """Bool mask of fruit-coloured pixels (HSV thresholds of ``params``) of an RGB image."""
+    """Bool mask of fruit-coloured pixels (HSV thresholds of ``params``) of an RGB image.
+
+    Raises:
+        ValueError: when ``rgb`` cannot be read as an RGB frame (see
+            :func:`~fruitnet.harvest.inputs.as_uint8_image`).
+    """
     p = params or OcclusionParams()
+    rgb, why = as_uint8_image(rgb, rgb=True)
+    if rgb is None:
+        raise ValueError(f"fruit_colour_mask: {why}")
     hsv = cv2.cvtColor(np.ascontiguousarray(rgb), cv2.COLOR_RGB2HSV)
     h, s, v = hsv[..., 0], hsv[..., 1], hsv[..., 2]
     keep = (s >= p.s_range[0]) & (s <= p.s_range[1]) & (v >= p.v_range[0]) & (v <= p.v_range[1])
@@ -152,21 +179,26 @@ def occlusion_rate(
     """Colour, mask and fused occlusion rates of the fruit in ``box``.
 
     Args:
-        image: ``[H, W, 3]`` uint8 RGB frame.
+        image: ``[H, W, 3]`` RGB frame: uint8; uint16 (full range, scaled to uint8) and float
+            (``[0, 1]`` or ``[0, 255]``) are converted, see
+            :func:`~fruitnet.harvest.inputs.as_uint8_image`. Grey frames, other dtypes, NaN/inf
+            or values out of range give an invalid result with the reason.
         box: ``x1, y1, x2, y2`` in image pixels.
         mask: Optional ``[H, W]`` bool visible-instance mask of this fruit.
         params: Method parameters.
         circle: Optional reference disc ``(cx, cy, r)`` (e.g. from a diameter result).
 
     Returns:
-        An :class:`OcclusionResult` (invalid with a reason on bad input).
+        An :class:`OcclusionResult` (invalid with a reason on bad input); its rates lie in
+        ``[0, 1]``.
     """
     p = params or OcclusionParams()
+    image, why = as_uint8_image(image, rgb=True)
+    if image is None:
+        return OcclusionResult(reason=f"occlusion needs an RGB image: {why}")
     b, why = clip_box(box, image.shape)
     if b is None:
         return OcclusionResult(reason=why)
-    if image.ndim != 3 or image.shape[2] != 3:
-        return OcclusionResult(reason="occlusion needs an RGB image")
     if mask is not None and np.asarray(mask).shape[:2] != image.shape[:2]:
         return OcclusionResult(
             reason=f"mask shape {np.asarray(mask).shape} does not match the image {image.shape[:2]}"
@@ -180,9 +212,11 @@ def occlusion_rate(
         circle, source = _reference_circle(image, b, colour_px, (x1, y1), mask, p)
     if circle is None:
         return OcclusionResult(reason="no reference circle: no fruit edge, colour or mask pixels")
+    if np.size(circle) != 3 or not (is_finite(circle) and circle[2] > 0):
+        return OcclusionResult(
+            reason=f"invalid reference circle {circle}: need finite cx, cy, r > 0"
+        )
     cx, cy, r = map(float, circle)
-    if not (np.isfinite([cx, cy, r]).all() and r > 0):
-        return OcclusionResult(reason=f"invalid reference circle {circle}")
     # disc pixels, on the box ∪ disc window so both counts use one grid
     wx1, wy1 = int(max(np.floor(min(cx - r, x1)), 0)), int(max(np.floor(min(cy - r, y1)), 0))
     wx2, wy2 = int(min(np.ceil(max(cx + r, x2)) + 1, w)), int(min(np.ceil(max(cy + r, y2)) + 1, h))
@@ -285,7 +319,8 @@ def calibrate_occlusion(
     """Grid-search the fusion weights ``w_c : w_m`` from 0.1:0.9 to 0.9:0.1 (as Zhang et al. do).
 
     Args:
-        samples: ``(colour, mask, true_rate)`` triples; the two estimates must both be present.
+        samples: ``(colour, mask, true_rate)`` triples; samples missing an estimate (``None``)
+            are skipped.
         step: Grid step of ``w_c``.
         params: Supplies the negligible-occlusion rule applied to the fused value.
 
@@ -293,10 +328,28 @@ def calibrate_occlusion(
         The weights with the lowest RMSE against ``true_rate``.
 
     Raises:
-        ValueError: when no sample has both estimates.
+        ValueError: when no sample has both estimates, a sample holds a value that is not a
+            finite rate (within ``[-1, 2]``, so noisy estimates pass), or ``step`` is not in
+            ``[0.001, 2/3)`` (a grid of at least one weight, at most 1000).
     """
     p = params or OcclusionParams()
-    arr = np.array([s for s in samples if s[0] is not None and s[1] is not None], np.float64)
+    if not (np.isfinite(step) and 1e-3 <= step < 2 / 3):
+        raise ValueError(
+            f"calibrate_occlusion: step must be in [0.001, 2/3) so the grid holds at least one "
+            f"weight between 0 and 1, got {step}"
+        )
+    kept = []
+    for i, s in enumerate(samples):
+        if s[0] is None or s[1] is None:
+            continue
+        # noisy estimates may leave [0, 1] a little; far outside, a value is no rate at all
+        if len(s) != 3 or not (is_finite(s) and all(-1 <= v <= 2 for v in s)):
+            raise ValueError(
+                f"calibrate_occlusion: sample {i} = {tuple(s)} must hold three finite occlusion "
+                "rates (colour, mask, true), each in [-1, 2]"
+            )
+        kept.append(s)
+    arr = np.array(kept, np.float64)
     if arr.size == 0:
         raise ValueError("calibrate_occlusion: need samples with both a colour and a mask estimate")
     colour, mask, truth = arr.T

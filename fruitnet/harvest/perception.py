@@ -11,6 +11,8 @@ from __future__ import annotations
 from dataclasses import dataclass
 from enum import Enum
 
+from fruitnet.harvest.inputs import check_fields, is_finite
+
 __all__ = ["Action", "Decision", "PerceptionParams", "decide"]
 
 
@@ -24,7 +26,8 @@ class Action(str, Enum):
 
 @dataclass
 class PerceptionParams:
-    """Thresholds of :func:`decide` (the values of Zhang et al., Sensors 2026).
+    """Thresholds of :func:`decide` (the values of Zhang et al., Sensors 2026), each in
+    ``[0, 1]`` (anything else, NaN included, is refused with a ``ValueError`` naming it).
 
     Attributes:
         explore_confidence: Explore when the confidence is below this.
@@ -35,6 +38,9 @@ class PerceptionParams:
     explore_confidence: float = 0.6
     explore_occlusion: float = 0.4
     stop_confidence: float = 0.8
+
+    def __post_init__(self) -> None:
+        check_fields(self, unit=("explore_confidence", "explore_occlusion", "stop_confidence"))
 
 
 @dataclass
@@ -71,8 +77,15 @@ def decide(
 
     Returns:
         ``EXPLORE`` or ``HARVEST`` outside exploration; ``STOP`` or ``EXPLORE`` during it.
+
+    Raises:
+        ValueError: when ``confidence`` or ``occlusion`` is not a finite number in ``[0, 1]``
+            (a NaN would otherwise fail every comparison and be harvested).
     """
     p = params or PerceptionParams()
+    for name, value in (("confidence", confidence), ("occlusion", occlusion)):
+        if value is not None and not (is_finite(value) and 0 <= value <= 1):
+            raise ValueError(f"decide: {name} must be a finite number in [0, 1], got {value!r}")
     if exploring:
         if confidence >= p.stop_confidence:
             return Decision(Action.STOP, f"confidence {confidence:.2f} >= {p.stop_confidence}")

@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import inspect
 from collections.abc import Callable, Iterable
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, fields
 from pathlib import Path
 
 import numpy as np
@@ -19,11 +19,12 @@ import numpy as np
 from fruitnet.harvest.calyx import box_center, calyx_pose, match_calyces
 from fruitnet.harvest.camera import Intrinsics, box_centre_depth
 from fruitnet.harvest.diameter import DiameterParams, DiameterResult, estimate_diameter
+from fruitnet.harvest.inputs import as_uint8_image, drop_non_finite, is_finite
 from fruitnet.harvest.occlusion import OcclusionParams, fruit_colour_mask, occlusion_rate
 from fruitnet.harvest.perception import PerceptionParams, decide
 from fruitnet.harvest.ripeness import RipenessParams, colour_ripeness
 from fruitnet.harvest.tracking import IoUTracker, MovingAverage
-from fruitnet.harvest.transforms import HandEye, apply_transform
+from fruitnet.harvest.transforms import HandEye, try_apply_transform
 from fruitnet.structures.detections import Detections
 
 __all__ = ["STEPS", "FruitRecord", "HarvestPipeline"]
@@ -36,7 +37,11 @@ class FruitRecord:
     """Everything the pipeline knows about one fruit in one frame (mm in camera/base frames).
 
     ``*_avg`` fields are moving averages over the fruit's track (only when tracking).
-    ``notes`` collects the reasons of every step that could not produce its value.
+    ``notes`` collects the reasons of every step that could not produce its value. Every number
+    of a valid record is finite (a value that cannot be is ``None``, with a note). ``valid`` is
+    False when the detection itself is unusable (a box or confidence that is not finite, a
+    confidence outside ``[0, 1]``): no step ran, ``decision`` is ``None`` and ``reason`` says
+    why.
     """
 
     box: list[float]
@@ -68,10 +73,20 @@ class FruitRecord:
     decision: str | None = None
     decision_reason: str = ""
     notes: list[str] = field(default_factory=list)
+    valid: bool = True
+    reason: str = ""
 
     def to_dict(self) -> dict:
-        """JSON-serialisable mapping (plain floats, lists and strings)."""
+        """JSON-serialisable mapping (plain floats, lists and strings; NaN/inf become None)."""
         return _plain(asdict(self))
+
+
+# every number of a record, for the final finiteness sweep
+_NUMBERS = tuple(
+    f.name
+    for f in fields(FruitRecord)
+    if f.name not in ("class_name", "decision", "decision_reason", "notes", "valid", "reason")
+)
 
 
 def _plain(value):
@@ -80,9 +95,10 @@ def _plain(value):
     if isinstance(value, (list, tuple, np.ndarray)):
         return [_plain(v) for v in value]
     if isinstance(value, np.generic):
-        return value.item()
+        value = value.item()
+        return None if isinstance(value, float) and not np.isfinite(value) else value
     if isinstance(value, float):
-        return round(value, 4)
+        return round(value, 4) if np.isfinite(value) else None
     return value
 
 
@@ -114,6 +130,23 @@ def _rgb_predict(predict: Callable) -> Callable[[np.ndarray], Detections]:
     if takes_bgr:
         return lambda image: predict(image, bgr=False)
     return predict
+
+
+def _frame(image: np.ndarray) -> np.ndarray:
+    rgb, why = as_uint8_image(image, rgb=True)
+    if rgb is None:
+        raise ValueError(f"HarvestPipeline: {why}")
+    return rgb
+
+
+def _unusable(dets: Detections, i: int) -> str:
+    """Why detection ``i`` cannot be acted on (empty when it can)."""
+    if not np.isfinite(dets.boxes[i]).all():
+        return f"detector box {dets.boxes[i].tolist()} is not 4 finite numbers"
+    score = float(dets.scores[i])
+    if not (np.isfinite(score) and 0 <= score <= 1):
+        return f"detector confidence {score} is not a finite number in [0, 1]"
+    return ""
 
 
 def _is_calyx(name: str) -> bool:
@@ -187,14 +220,22 @@ class HarvestPipeline:
         """Process one frame.
 
         Args:
-            image: ``[H, W, 3]`` uint8 RGB frame.
-            depth: Optional ``[H, W]`` depth in mm aligned with ``image`` (0/NaN = hole).
+            image: ``[H, W, 3]`` RGB frame: uint8; uint16 (full range) and float (``[0, 1]``
+                or ``[0, 255]``) frames are converted to uint8 once, before the detector (see
+                :func:`~fruitnet.harvest.inputs.as_uint8_image`).
+            depth: Optional ``[H, W]`` depth in mm aligned with ``image`` (0/NaN/inf = hole).
             ee_pose: ``T_base_ee`` for eye-in-hand base-frame outputs.
             exploring: Passed to :func:`~fruitnet.harvest.perception.decide`.
 
         Returns:
             One :class:`FruitRecord` per fruit detection (calyx detections excluded).
+
+        Raises:
+            ValueError: for a frame that cannot be read as RGB (its dtype, shape, NaN/inf or
+                range; see :func:`~fruitnet.harvest.inputs.as_uint8_image`), a depth of another
+                size, or an ``ee_pose`` that is not a finite 4×4 transform.
         """
+        image = _frame(image)
         dets = self.predict(image)
         if not isinstance(dets, Detections):
             raise TypeError(f"detector returned {type(dets).__name__}, expected Detections")
@@ -209,6 +250,7 @@ class HarvestPipeline:
         exploring: bool = False,
     ) -> list[FruitRecord]:
         """Run the post-processors on given detections (see :meth:`__call__`)."""
+        image = _frame(image)
         if depth is not None and np.asarray(depth).shape[:2] != image.shape[:2]:
             raise ValueError(
                 f"depth shape {np.asarray(depth).shape} does not match the image {image.shape[:2]}"
@@ -221,9 +263,12 @@ class HarvestPipeline:
             for fi, ci in match_calyces(dets.boxes[fruit_idx], dets.boxes[calyx_idx]):
                 pairs[int(fruit_idx[fi])] = int(calyx_idx[ci])
         cam_to_base = None if self.hand_eye is None else self.hand_eye.camera_to_base(ee_pose)
+        unusable = {int(i): why for i in fruit_idx if (why := _unusable(dets, i))}
         track_ids = None
         if self.tracker is not None:
-            track_ids = self.tracker.update(dets.boxes[fruit_idx])
+            tracked = [i for i in fruit_idx.tolist() if i not in unusable]
+            ids = self.tracker.update(dets.boxes[tracked])
+            track_ids = dict(zip(tracked, ids.tolist()))
             self.position_avg.drop(self.tracker.expired)
             self.diameter_avg.drop(self.tracker.expired)
         colour = None
@@ -231,19 +276,25 @@ class HarvestPipeline:
             colour = fruit_colour_mask(image, self.occlusion_params)  # keeps leaves off depth
         frame = _Frame(image, depth, colour, cam_to_base, exploring)
         records = []
-        for k, i in enumerate(fruit_idx.tolist()):
+        for i in fruit_idx.tolist():
             rec = FruitRecord(
                 box=dets.boxes[i].tolist(),
                 class_id=int(dets.classes[i]),
                 class_name=names[i],
                 confidence=float(dets.scores[i]),
             )
+            records.append(rec)
+            if i in unusable:
+                rec.valid, rec.reason = False, unusable[i]
+                continue
             if track_ids is not None:
-                rec.track_id = int(track_ids[k])
+                rec.track_id = int(track_ids[i])
             mask = None if dets.masks is None else dets.masks[i]
             calyx_box = dets.boxes[pairs[i]] if i in pairs else None
             self._fruit(rec, frame, mask, calyx_box)
-            records.append(rec)
+            dropped = drop_non_finite(rec, _NUMBERS)
+            if dropped:  # a safety net: each step already returns finite values or None
+                rec.notes.append(f"non-finite {', '.join(dropped)} left out")
         return records
 
     def _fruit(
@@ -343,13 +394,21 @@ class HarvestPipeline:
         if z is None:
             rec.notes.append("position: no valid depth on the fruit")
             return
-        cam = self.camera.pixel_to_camera(center, z)
+        with np.errstate(over="ignore", invalid="ignore"):
+            cam = self.camera.pixel_to_camera(center, z)
+        if not is_finite(cam):
+            rec.notes.append(f"position: depth {z} mm overflows the camera coordinates")
+            return
         rec.center_cam_mm = cam.tolist()
         if cam_to_base is not None:
-            rec.center_base_mm = apply_transform(cam_to_base, cam).tolist()
+            base = try_apply_transform(cam_to_base, cam)
+            if base is None:
+                rec.notes.append("position: the base-frame position overflows float64")
+            else:
+                rec.center_base_mm = base.tolist()
         if rec.track_id is not None:
-            rec.center_cam_mm_avg = self.position_avg.update(rec.track_id, cam).tolist()
+            avg = self.position_avg.update(rec.track_id, cam)
+            rec.center_cam_mm_avg = None if avg is None else avg.tolist()
             if rec.diameter_mm is not None:
-                rec.diameter_mm_avg = float(
-                    self.diameter_avg.update(rec.track_id, [rec.diameter_mm])[0]
-                )
+                avg = self.diameter_avg.update(rec.track_id, [rec.diameter_mm])
+                rec.diameter_mm_avg = None if avg is None else float(avg[0])

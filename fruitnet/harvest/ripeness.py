@@ -19,13 +19,15 @@ import cv2
 import numpy as np
 
 from fruitnet.harvest.diameter import clip_box
+from fruitnet.harvest.inputs import as_uint8_image, check_fields
 
 __all__ = ["RipenessParams", "RipenessResult", "class_ripeness", "colour_ripeness"]
 
 
 @dataclass
 class RipenessParams:
-    """Parameters of :func:`colour_ripeness`.
+    """Parameters of :func:`colour_ripeness` (NaN, inf and out-of-range values are refused with a
+    ``ValueError`` naming the field).
 
     Attributes:
         red_threshold: Mean R above which the fruit is ripe (Mei et al., Agriculture 2025: 128).
@@ -42,6 +44,14 @@ class RipenessParams:
     min_saturation: int = 50
     min_value: int = 50
     min_pixels: int = 10
+
+    def __post_init__(self) -> None:
+        check_fields(
+            self,
+            finite=("red_threshold",),
+            positive=("unripe_hue", "inner"),
+            integers={"min_saturation": 0, "min_value": 0, "min_pixels": 1},
+        )
 
 
 @dataclass
@@ -72,8 +82,9 @@ class RipenessResult:
 
 
 def class_ripeness(name: str | None) -> float | None:
-    """1.0 for a ripe class name, 0.0 for an unripe one, ``None`` when the name says neither."""
-    if not name:
+    """1.0 for a ripe class name, 0.0 for an unripe one, ``None`` when the name says neither
+    (or is not a string)."""
+    if not name or not isinstance(name, str):
         return None
     n = name.lower()
     if any(word in n for word in ("unripe", "immature", "green")):
@@ -90,13 +101,34 @@ def colour_ripeness(
     class_name: str | None = None,
     params: RipenessParams | None = None,
 ) -> RipenessResult:
-    """Colour (and class) ripeness of the fruit in ``box`` of an RGB ``image``."""
+    """Colour (and class) ripeness of the fruit in ``box`` of an RGB ``image``.
+
+    Args:
+        image: ``[H, W, 3]`` RGB frame: uint8; uint16 (full range, scaled to uint8) and float
+            (``[0, 1]`` or ``[0, 255]``) are converted, see
+            :func:`~fruitnet.harvest.inputs.as_uint8_image`. Grey frames, other dtypes, NaN/inf
+            or values out of range give an invalid result with the reason.
+        box: ``x1, y1, x2, y2`` in image pixels.
+        mask: Optional ``[H, W]`` bool fruit mask (default: the ellipse inscribed in the box).
+        class_name: Optional class name (see :func:`class_ripeness`).
+        params: Method parameters.
+
+    Returns:
+        A :class:`RipenessResult`, invalid with a reason on bad input.
+    """
     p = params or RipenessParams()
     out = RipenessResult(class_score=class_ripeness(class_name))
     out.score = out.class_score
+    image, why = as_uint8_image(image, rgb=True)
+    if image is None:
+        out.reason = f"ripeness needs an RGB image: {why}"
+        return out
     b, why = clip_box(box, image.shape)
-    if b is None or image.ndim != 3:
-        out.reason = why or "ripeness needs an RGB image"
+    if b is None:
+        out.reason = why
+        return out
+    if mask is not None and np.shape(mask)[:2] != image.shape[:2]:
+        out.reason = f"mask shape {np.shape(mask)} does not match the image {image.shape[:2]}"
         return out
     h, w = image.shape[:2]
     x1, y1 = int(max(np.floor(b[0]), 0)), int(max(np.floor(b[1]), 0))

@@ -9,6 +9,7 @@ frame to frame by intersection-over-union (optimal assignment with
 
 from __future__ import annotations
 
+import sys
 from collections import deque
 from dataclasses import dataclass
 
@@ -16,6 +17,7 @@ import numpy as np
 import torch
 from scipy.optimize import linear_sum_assignment
 
+from fruitnet.harvest.inputs import is_finite, is_integer
 from fruitnet.ops.boxes import box_iou
 
 __all__ = ["IoUTracker", "MovingAverage", "Track"]
@@ -54,6 +56,10 @@ class IoUTracker:
     ) -> None:
         if method not in ("hungarian", "greedy"):
             raise ValueError(f"IoUTracker: method must be 'hungarian' or 'greedy', got {method!r}")
+        if not (is_finite(iou_threshold) and 0 <= iou_threshold <= 1):
+            raise ValueError(f"IoUTracker: iou_threshold must be in [0, 1], got {iou_threshold!r}")
+        if not (is_integer(max_missed) and max_missed >= 0):
+            raise ValueError(f"IoUTracker: max_missed must be an integer >= 0, got {max_missed!r}")
         self.iou_threshold = iou_threshold
         self.max_missed = max_missed
         self.method = method
@@ -67,13 +73,27 @@ class IoUTracker:
         Returns:
             ``[N]`` int64 track ids, one per input box (new ids for unmatched boxes). Ids of
             tracks dropped in this call are left in :attr:`expired`.
+
+        Raises:
+            ValueError: when ``boxes`` is not ``[N, 4]`` or holds NaN or infinity (nothing is
+                updated then).
         """
-        boxes = np.asarray(boxes, np.float64).reshape(-1, 4)
+        boxes = np.asarray(boxes, np.float64)
+        if boxes.size % 4:
+            raise ValueError(f"IoUTracker.update: boxes must be [N, 4], got shape {boxes.shape}")
+        boxes = boxes.reshape(-1, 4)
+        bad = np.flatnonzero(~np.isfinite(boxes).all(1))
+        if len(bad):
+            raise ValueError(
+                f"IoUTracker.update: boxes must be finite; row {bad[0]} is {boxes[bad[0]].tolist()}"
+            )
         ids = np.full(len(boxes), -1, np.int64)
         matched_tracks = set()
         if self.tracks and len(boxes):
             previous = torch.from_numpy(np.stack([t.box for t in self.tracks]))
-            iou = box_iou(previous, torch.from_numpy(boxes)).nan_to_num(0.0).numpy()
+            iou = box_iou(previous, torch.from_numpy(boxes))
+            # boxes too large for float64 areas give NaN/inf: no overlap rather than a match
+            iou = iou.nan_to_num(0.0, posinf=0.0, neginf=0.0).numpy()
             for ti, bi in self._assign(iou):
                 track = self.tracks[ti]
                 track.box, track.hits, track.missed = boxes[bi], track.hits + 1, 0
@@ -120,36 +140,58 @@ class IoUTracker:
 class MovingAverage:
     """Mean of the last ``window`` values per key (Zhu et al., Biomimetics 2024: 10 frames).
 
-    NaN entries in a value are ignored component-wise, so a frame without depth does not poison
-    the 3-D average.
+    NaN and infinite entries in a value are ignored component-wise, so a frame without depth does
+    not poison the 3-D average; an average with a component that has no finite value in the
+    window is ``None`` (nothing to act on), never NaN.
     """
 
     def __init__(self, window: int = 10) -> None:
-        if window < 1:
-            raise ValueError(f"MovingAverage: window must be >= 1, got {window}")
-        self.window = window
+        if not (is_integer(window) and 1 <= window <= sys.maxsize):
+            raise ValueError(f"MovingAverage: window must be an integer >= 1, got {window!r}")
+        self.window = int(window)
         self._buffers: dict[int, deque] = {}
 
-    def update(self, key: int, value: np.ndarray) -> np.ndarray:
-        """Add ``value`` for ``key`` and return the mean of its last ``window`` values."""
-        buf = self._buffers.setdefault(int(key), deque(maxlen=self.window))
-        buf.append(np.asarray(value, np.float64))
+    def update(self, key: int, value: np.ndarray) -> np.ndarray | None:
+        """Add ``value`` for ``key`` and return the mean of its last ``window`` values.
+
+        Raises:
+            ValueError: when ``key`` is not an integer or ``value`` changes shape for a key.
+        """
+        key = _key(key)
+        value = np.asarray(value, np.float64)
+        buf = self._buffers.setdefault(key, deque(maxlen=self.window))
+        if buf and buf[0].shape != value.shape:
+            raise ValueError(
+                f"MovingAverage: value shape {value.shape} differs from the shape {buf[0].shape} "
+                f"of the earlier values of key {key}"
+            )
+        buf.append(value)
         return self.mean(key)
 
-    def mean(self, key: int) -> np.ndarray:
-        """The current average for ``key`` (NaN where no finite value was seen)."""
-        stack = np.stack(self._buffers[int(key)])
+    def mean(self, key: int) -> np.ndarray | None:
+        """The current average for ``key``; ``None`` when a component has no finite value."""
+        stack = np.stack(self._buffers[_key(key)])
         finite = np.isfinite(stack)
         count = finite.sum(0)
-        total = np.where(finite, stack, 0.0).sum(0)
-        with np.errstate(invalid="ignore", divide="ignore"):
-            return np.where(count > 0, total / np.maximum(count, 1), np.nan)
+        if not np.all(count > 0):
+            return None
+        with np.errstate(over="ignore", invalid="ignore"):
+            mean = np.where(finite, stack, 0.0).sum(0) / count
+            if not np.isfinite(mean).all():  # the sum overflowed: add pre-divided values
+                mean = np.where(finite, stack / count, 0.0).sum(0)
+        return mean
 
     def count(self, key: int) -> int:
         """Values currently held for ``key``."""
-        return len(self._buffers.get(int(key), ()))
+        return len(self._buffers.get(_key(key), ()))
 
     def drop(self, keys: list[int]) -> None:
         """Forget the buffers of ``keys`` (e.g. expired tracks)."""
         for key in keys:
-            self._buffers.pop(int(key), None)
+            self._buffers.pop(_key(key), None)
+
+
+def _key(key) -> int:
+    if not is_integer(key):
+        raise ValueError(f"MovingAverage: key must be an integer track id, got {key!r}")
+    return int(key)

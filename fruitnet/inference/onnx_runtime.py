@@ -22,7 +22,7 @@ import numpy as np
 import torch
 import torch.nn as nn
 
-from fruitnet.config import fill_defaults
+from fruitnet.config import check_thresholds, fill_defaults
 from fruitnet.export.metadata import parse_metadata
 from fruitnet.heads.base import Head
 from fruitnet.heads.detect import Detect
@@ -108,6 +108,10 @@ class OnnxDetector(Predictor):
         max_det: Detections kept per image.
         threads: Intra-op threads (default: ONNX Runtime's choice, all cores).
 
+    Raises:
+        ConfigError: ``conf`` or ``iou`` not a number in ``[0, 1]``, ``max_det`` below 1.
+        FileNotFoundError: No file at ``path``.
+
     Attributes:
         names: Class id → name from the metadata.
         input_hw: Network input ``(H, W)`` the image is letterboxed to.
@@ -129,6 +133,10 @@ class OnnxDetector(Predictor):
         max_det: int | None = None,
         threads: int | None = None,
     ) -> None:
+        self.conf, self.iou, self.max_det = fill_defaults(
+            "predict", conf=conf, iou=iou, max_det=max_det
+        )
+        check_thresholds("predict", conf=self.conf, iou=self.iou, max_det=self.max_det)
         self.path = Path(path)
         if not self.path.is_file():
             raise FileNotFoundError(f"{self.path}: ONNX model not found")
@@ -142,9 +150,6 @@ class OnnxDetector(Predictor):
         self.imgsz = max(self._input_hw)
         self.has_nms = bool(self.metadata["nms"])
         self.head = self.model.head
-        self.conf, self.iou, self.max_det = fill_defaults(
-            "predict", conf=conf, iou=iou, max_det=max_det
-        )
 
     @property
     def input_hw(self) -> tuple[int, int]:

@@ -9,6 +9,7 @@ Example:
 
 from __future__ import annotations
 
+import numbers
 import os
 from collections.abc import Sequence
 from typing import Union
@@ -17,7 +18,7 @@ import numpy as np
 import torch
 import torch.nn as nn
 
-from fruitnet.config import fill_defaults
+from fruitnet.config import check_imgsz, check_thresholds, fill_defaults
 from fruitnet.data.images import read_image
 from fruitnet.data.letterbox import letterbox, scale_boxes
 from fruitnet.device import resolve_device
@@ -42,6 +43,11 @@ class Predictor:
 
     Attributes:
         names: Class id → name.
+
+    Raises:
+        ConfigError: ``conf`` or ``iou`` not a number in ``[0, 1]``, ``max_det`` below 1, or
+            ``imgsz`` not an integer in ``[1, 8192]`` (one that is not a multiple of the stride
+            is rounded up, with a notice on stderr).
     """
 
     def __init__(
@@ -53,14 +59,14 @@ class Predictor:
         iou: float | None = None,
         max_det: int | None = None,
     ) -> None:
-        self.device = resolve_device(device)
-        self.model = model.eval().to(self.device)
-        self.names = dict(model.names)
-        stride = int(model.stride.max())
-        self.imgsz = int(np.ceil(imgsz / stride) * stride)
         self.conf, self.iou, self.max_det = fill_defaults(
             "predict", conf=conf, iou=iou, max_det=max_det
         )
+        check_thresholds("predict", conf=self.conf, iou=self.iou, max_det=self.max_det)
+        self.imgsz = check_imgsz(_integer(imgsz), int(model.stride.max()), "imgsz")
+        self.device = resolve_device(device)
+        self.model = model.eval().to(self.device)
+        self.names = dict(model.names)
         self.head = model.head
 
     def _to_rgb(self, image: ImageInput, bgr: bool) -> np.ndarray:
@@ -145,6 +151,13 @@ class Predictor:
     __call__ = predict
 
 
+def _integer(value: object) -> object:
+    """``value`` as an ``int`` when it is an integer of another type (numpy), else unchanged."""
+    if isinstance(value, numbers.Integral) and not isinstance(value, bool):
+        return int(value)
+    return value
+
+
 def load(
     weights: str | os.PathLike,
     device: str = "cpu",
@@ -165,8 +178,12 @@ def load(
 
     Raises:
         CheckpointError: The file is not a fruitnet checkpoint.
+        ConfigError: A threshold or size :class:`Predictor` refuses (checked before loading).
     """
+    check_thresholds("predict", conf=conf, iou=iou, max_det=max_det)
+    if imgsz is not None:
+        check_imgsz(_integer(imgsz), 1, "imgsz")  # range only; the stride is the model's
     ckpt = load_checkpoint(weights)
     model = model_from_checkpoint(ckpt).fuse()
-    size = imgsz or int(ckpt.get("imgsz") or 640)
+    size = int(ckpt.get("imgsz") or 640) if imgsz is None else imgsz
     return Predictor(model, size, device, conf, iou, max_det)

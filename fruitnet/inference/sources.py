@@ -1,13 +1,15 @@
 """Run a :class:`~fruitnet.inference.predictor.Predictor` over an image, a folder or a video.
 
 Writes annotated copies and ``predictions.json`` into an output folder: for images
-``{"image": name, "shape": [h, w], "detections": [...]}`` per image; for a video an annotated
-``.mp4`` (``cv2.VideoWriter``) and ``{"frame": i, "detections": [...]}`` per frame.
+``{"image": name, "shape": [h, w], "detections": [...]}`` per image, and under ``"skipped"`` the
+unreadable images left out; for a video an annotated ``.mp4`` (``cv2.VideoWriter``) and
+``{"frame": i, "detections": [...]}`` per frame.
 """
 
 from __future__ import annotations
 
 import json
+import sys
 from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
@@ -16,6 +18,7 @@ import cv2
 import numpy as np
 
 from fruitnet.data.images import find_images, read_image
+from fruitnet.errors import ImageError
 from fruitnet.inference.predictor import PredictError, Predictor
 from fruitnet.structures.detections import Detections
 
@@ -98,28 +101,61 @@ def predict_source(
 ) -> dict[str, Any]:
     """Predict on an image file, a folder of images or a video; write results to ``out_dir``.
 
+    An unreadable image in a folder is skipped: one ``warning:`` line on stderr names it, and
+    ``"skipped"`` in the result lists ``{"image": name, "error": reason}`` for each; the rest are
+    predicted as usual.
+
     Returns:
         What was written to ``out_dir/predictions.json``.
 
     Raises:
-        PredictError: An unreadable image or video (one-line message naming the file).
+        PredictError: An unreadable video, an unreadable image given as the source, or a folder
+            none of whose images can be read (one line naming the file); nothing is written then.
     """
     kind, files = list_sources(source)
     out_dir = Path(out_dir)
-    out_dir.mkdir(parents=True, exist_ok=True)
+    try:
+        out_dir.mkdir(parents=True, exist_ok=True)
+    except OSError as err:
+        raise PredictError(
+            f"{out_dir}: cannot create the output folder ({err.strerror or err})"
+        ) from None
     if kind == "video":
         result = predict_video(predictor, files[0], out_dir)
     else:
-        records = []
-        for f in files:
-            img = read_image(f)
-            det = predictor.predict(img, bgr=True)
-            if save_images:
-                cv2.imwrite(str(out_dir / f"{f.stem}.jpg"), annotate(img, det))
-            records.append(
-                {"image": f.name, "shape": list(img.shape[:2]), "detections": det.to_records()}
-            )
-        result = {"images": records}
+        result = _predict_images(predictor, Path(source), files, out_dir, save_images)
     result["names"] = {int(k): v for k, v in predictor.names.items()}
     (out_dir / "predictions.json").write_text(json.dumps(result, indent=1))
     return result
+
+
+def _predict_images(
+    predictor: Predictor, source: Path, files: list[Path], out_dir: Path, save_images: bool
+) -> dict[str, Any]:
+    records: list[dict[str, Any]] = []
+    skipped: list[dict[str, str]] = []
+    for f in files:
+        try:
+            img = read_image(f)
+        except ImageError as err:
+            if len(files) == 1:
+                raise PredictError(str(err)) from None
+            skipped.append({"image": f.name, "error": str(err)})
+            if records:  # until one image is read, a folder of only bad files is one error
+                print(f"warning: skipped {err}", file=sys.stderr)
+            continue
+        if not records:
+            for s in skipped:
+                print(f"warning: skipped {s['error']}", file=sys.stderr)
+        det = predictor.predict(img, bgr=True)
+        if save_images:
+            cv2.imwrite(str(out_dir / f"{f.stem}.jpg"), annotate(img, det))
+        records.append(
+            {"image": f.name, "shape": list(img.shape[:2]), "detections": det.to_records()}
+        )
+    if not records:
+        raise PredictError(
+            f"{source}: none of the {len(files)} images could be read (first: "
+            f"{skipped[0]['error']})"
+        )
+    return {"images": records, "skipped": skipped}

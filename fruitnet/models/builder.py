@@ -12,6 +12,13 @@ Rules (those of Ultralytics' ``parse_model`` in ``ultralytics/nn/tasks.py``; see
 ``n > 1``; repeat-aware blocks receive ``n`` as their third argument, other modules are stacked.
 Strings in ``args`` that name a top-level key (``nc``, ``anchors``) take its value; ``"None"`` is
 ``None``. Nothing is evaluated.
+
+Bounds, checked before a module is constructed so that a typo fails at once instead of
+allocating terabytes: ``depth``, ``width`` and ``max_channels`` must be positive, ``nc`` in
+``[1, MAX_CLASSES]``, repeats after depth scaling at most :data:`MAX_REPEATS`, a layer's output
+channels after width scaling at most :data:`MAX_CHANNELS`; a registered module may check its own
+arguments (``check`` in :mod:`fruitnet.registry`). Convolutions and pools inside a built layer
+need kernel sizes, strides and dilations of at least 1.
 """
 
 from __future__ import annotations
@@ -19,7 +26,9 @@ from __future__ import annotations
 import difflib
 import inspect
 import math
+import numbers
 import re
+import warnings
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
@@ -31,6 +40,15 @@ from fruitnet.backbones.conv import Conv
 from fruitnet.config import load_yaml, resolve_config
 from fruitnet.errors import ModelConfigError
 from fruitnet.models.model import DetectionModel
+
+#: Most repeats one row may have after depth scaling. The shipped models use at most 12
+#: (YOLOv5x: 9 x 1.33); 1000 leaves room for experiments and refuses ``1e7`` before allocating.
+MAX_REPEATS = 1000
+#: Most output channels one layer may have after width scaling. The shipped models use at most
+#: 1280 (YOLOv5x: 1024 x 1.25); a 3x3 convolution at this bound already holds 2.4 G parameters.
+MAX_CHANNELS = 16384
+#: Most classes a model may have (``nc``); LVIS has 1,203, the largest detection benchmark.
+MAX_CLASSES = 65536
 
 ACTIVATIONS = {
     "SiLU": nn.SiLU,
@@ -121,7 +139,15 @@ class _RowBuilder:
                 raise self.error(
                     index, name, f"output channels must be a positive int, got {c_out!r}"
                 )
-            c_out = make_divisible(min(c_out, self.max_ch) * self.width, 8)
+            c_raw, c_out = c_out, make_divisible(min(c_out, self.max_ch) * self.width, 8)
+            if c_out > MAX_CHANNELS:
+                raise self.error(
+                    index,
+                    name,
+                    f"{c_out} output channels ({min(c_raw, self.max_ch):g} x width "
+                    f"{self.width:g}) is more than {MAX_CHANNELS}; check the channel count and "
+                    "the scale's width",
+                )
             positional = [c_in, c_out, *([n] if spec.repeat_aware else []), *positional]
         elif role == "attention":
             positional, c_out = [c_in, *positional], c_in
@@ -149,14 +175,26 @@ class _RowBuilder:
         for key in spec.context_kwargs:
             if key in self.context and key not in bound.arguments:
                 bound.arguments[key] = self.context[key]  # an explicit YAML value wins
+        problem = spec.check(dict(bound.arguments)) if spec.check else None
+        if problem:
+            raise self.error(index, spec.name, problem)
         try:
-            if n > 1 and not spec.repeat_aware:
-                return nn.Sequential(*(spec.cls(*bound.args, **bound.kwargs) for _ in range(n)))
-            return spec.cls(*bound.args, **bound.kwargs)
+            with warnings.catch_warnings():
+                # A zero-size kernel warns while initialising; the check below names the layer.
+                warnings.filterwarnings("ignore", "Initializing zero-element tensors is a no-op")
+                if n > 1 and not spec.repeat_aware:
+                    copies = (spec.cls(*bound.args, **bound.kwargs) for _ in range(n))
+                    module = nn.Sequential(*copies)
+                else:
+                    module = spec.cls(*bound.args, **bound.kwargs)
         except (TypeError, ValueError) as err:
             raise self.error(
                 index, spec.name, f"{err} (arguments {list(bound.arguments)})"
             ) from None
+        problem = _primitive_problem(module)
+        if problem:
+            raise self.error(index, spec.name, f"{problem} (arguments {args})")
+        return module
 
     def _argument_error(self, index, spec, signature, args, kwargs, err) -> ModelConfigError:
         accepted = [p for p in signature.parameters if p not in ("self", "args", "kwargs")]
@@ -172,6 +210,26 @@ class _RowBuilder:
         return self.error(
             index, spec.name, f"{message}; {spec.name} takes ({_describe_signature(spec.cls)})"
         )
+
+
+def _primitive_problem(module: nn.Module) -> str | None:
+    """What is wrong with a convolution or pool inside ``module`` (a kernel, stride or dilation
+    below 1, a negative padding), or ``None``; torch accepts these and fails only in forward."""
+    for name, m in module.named_modules():
+        if isinstance(m, nn.modules.conv._ConvNd):
+            fields = {"kernel_size": 1, "stride": 1, "dilation": 1, "padding": 0}
+        elif isinstance(m, (nn.modules.pooling._MaxPoolNd, nn.modules.pooling._AvgPoolNd)):
+            fields = {"kernel_size": 1, "stride": 1, "padding": 0}
+        else:
+            continue
+        for attr, least in fields.items():
+            value = getattr(m, attr, None)
+            values = value if isinstance(value, (tuple, list)) else [value]
+            if any(isinstance(v, numbers.Real) and v < least for v in values):
+                shown = values[0] if len(set(values)) == 1 else tuple(values)
+                where = f"its {type(m).__name__} '{name}'" if name else type(m).__name__
+                return f"{attr} {shown} of {where} must be >= {least}"
+    return None
 
 
 def _check_row(source: str, index: int, row: Any) -> tuple:
@@ -201,6 +259,13 @@ def _check_row(source: str, index: int, row: Any) -> tuple:
     return f, n, module, args
 
 
+def _positive(value: Any, allow_inf: bool = False) -> bool:
+    """A real number > 0 (finite unless ``allow_inf``); bools and strings are not."""
+    if isinstance(value, bool) or not isinstance(value, numbers.Real):
+        return False
+    return value > 0 and (math.isfinite(value) or (allow_inf and value == math.inf))
+
+
 def _select_scale(data: Mapping[str, Any], source: str, scale: str | None) -> tuple:
     scales = data.get("scales")
     if scales:
@@ -211,8 +276,22 @@ def _select_scale(data: Mapping[str, Any], source: str, scale: str | None) -> tu
             raise ModelConfigError(
                 f"{source}: unknown scale {scale!r}; available: {', '.join(map(str, scales))}"
             )
-        depth, width, max_ch = scales[scale]
+        entry = scales[scale]
+        if not isinstance(entry, (list, tuple)) or len(entry) != 3:
+            raise ModelConfigError(
+                f"{source}: scales.{scale} must be [depth, width, max_channels], got {entry!r} "
+                f"(e.g. {scale}: [0.33, 0.25, 1024])"
+            )
+        for what, value in zip(("depth", "width", "max_channels"), entry):
+            if not _positive(value, allow_inf=what == "max_channels"):
+                raise ModelConfigError(
+                    f"{source}: scales.{scale}: {what} must be > 0, got {value!r}"
+                )
+        depth, width, max_ch = entry
         return scale, float(depth), float(width), float(max_ch)
+    for key in ("depth_multiple", "width_multiple"):
+        if not _positive(data.get(key, 1.0)):
+            raise ModelConfigError(f"{source}: {key} must be > 0, got {data[key]!r}")
     depth = float(data.get("depth_multiple", 1.0))
     width = float(data.get("width_multiple", 1.0))
     return scale, depth, width, math.inf
@@ -254,7 +333,9 @@ def build_model(
         A :class:`~fruitnet.models.model.DetectionModel` (``stride``, ``names``, ``yaml`` set).
 
     Raises:
-        ModelConfigError: For unknown modules/arguments, bad rows or ``from`` indices.
+        ModelConfigError: For unknown modules/arguments, bad rows or ``from`` indices, values
+            outside the bounds of the module docstring, or a graph whose stride probe fails
+            (the message names the file, the layer and the value).
     """
     data, source, name_scale = load_model_yaml(cfg)
     for key in ("backbone", "head"):
@@ -264,8 +345,12 @@ def build_model(
     if not rows:
         raise ModelConfigError(f"{source}: no layers; expected 'backbone' and 'head' lists")
     if nc is not None:
-        data["nc"] = int(nc)
+        data["nc"] = nc
     data.setdefault("nc", 80)
+    nc = data["nc"]
+    if isinstance(nc, bool) or not isinstance(nc, numbers.Integral) or not 1 <= nc <= MAX_CLASSES:
+        raise ModelConfigError(f"{source}: nc must be an integer in [1, {MAX_CLASSES}], got {nc!r}")
+    data["nc"] = int(nc)
     data["ch"] = in_channels
     # An explicit scale wins, then the YAML's own ``scale:``, then the one in the file name.
     scale, depth, width, max_ch = _select_scale(
@@ -286,7 +371,14 @@ def build_model(
             spec = registry.get(module_name)
         except registry.UnknownModuleError as err:
             raise ModelConfigError(f"{source}: layer {i}: {err}") from None
-        n = scale_repeats(n, depth)
+        n_yaml, n = n, scale_repeats(n, depth)
+        if n > MAX_REPEATS:
+            raise builder.error(
+                i,
+                spec.name,
+                f"{n} repeats ({n_yaml} x depth {depth:g}) is more than "
+                f"{MAX_REPEATS}; check the repeats and the scale's depth",
+            )
         args = _resolve_arg(args, top) if isinstance(args, list) else dict(args)
         module, c_out, shown = builder.build(i, spec, f, n, args, lambda x, i=i: channels_of(x, i))
         module.i, module.f, module.type = i, f, spec.name

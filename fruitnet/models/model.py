@@ -22,6 +22,13 @@ from fruitnet.errors import ModelConfigError
 from fruitnet.heads.base import Head
 
 STRIDE_PROBE = 256
+#: What a layer raises on the stride probe when its config cannot work (anything else is a bug).
+_PROBE_ERRORS = (RuntimeError, ValueError, TypeError, IndexError, ArithmeticError, MemoryError)
+
+
+def _tensors(value: Any) -> list[torch.Tensor]:
+    items = value if isinstance(value, (list, tuple)) else [value]
+    return [t for t in items if isinstance(t, torch.Tensor)]
 
 
 def _names_dict(names: Sequence[str] | Mapping[int, str] | None, nc: int) -> dict[int, str]:
@@ -65,7 +72,7 @@ class DetectionModel(nn.Module):
                 m.eps, m.momentum = 1e-3, 0.03
         if not isinstance(self.head, Head):
             raise ModelConfigError(
-                f"{yaml.get('yaml_file', 'model config')}: the last layer must be a detection "
+                f"{yaml.get('yaml_file', '<dict>')}: the last layer must be a detection "
                 f"head (Detect, AnchorDetect, ...), got {type(self.head).__name__}"
             )
         self.register_buffer("stride", self._probe_strides(), persistent=False)
@@ -96,23 +103,52 @@ class DetectionModel(nn.Module):
         return x
 
     def _probe_strides(self) -> torch.Tensor:
-        """Strides of the head's input levels from a 256×256 forward (→ 8, 16, 32)."""
+        """Strides of the head's input levels from a 256×256 forward (→ 8, 16, 32).
+
+        Raises:
+            ModelConfigError: A layer fails on the probe (mismatched Concat inputs, a feature map
+                that vanishes, ...); the message names the file, the layer and its input shapes.
+        """
         seen: list[torch.Size] = []
+        current: list[Any] = [None, []]  # the running layer and its input shapes
 
         def grab(_module: nn.Module, inputs: tuple) -> None:
             feats = inputs[0]
             seen.extend(t.shape for t in (feats if isinstance(feats, (list, tuple)) else [feats]))
 
-        hook = self.head.register_forward_pre_hook(grab)
+        def enter(module: nn.Module, inputs: tuple) -> None:
+            feats = inputs[0]
+            current[:] = [module, [list(t.shape) for t in _tensors(feats)]]
+
+        hooks = [m.register_forward_pre_hook(enter) for m in self.model]
+        hooks.append(self.head.register_forward_pre_hook(grab))
         was_training = self.training
         try:
             self.train()
             with torch.no_grad():
                 self.forward(torch.zeros(1, self.yaml.get("ch", 3), STRIDE_PROBE, STRIDE_PROBE))
+        except _PROBE_ERRORS as err:
+            raise self._probe_error(current[0], current[1], str(err)) from err
         finally:
-            hook.remove()
+            for hook in hooks:
+                hook.remove()
             self.train(was_training)
+        if any(s[-2] == 0 or s[-1] == 0 for s in seen):
+            raise self._probe_error(self.head, [list(s) for s in seen], "an input is empty")
         return torch.tensor([STRIDE_PROBE / s[-2] for s in seen], dtype=torch.float32)
+
+    def _probe_error(self, layer: nn.Module | None, shapes: list, reason: str) -> ModelConfigError:
+        source = self.yaml.get("yaml_file", "<dict>")
+        text = reason.strip().splitlines()[0] if reason.strip() else "failed"
+        if layer is None:
+            return ModelConfigError(
+                f"{source}: the {STRIDE_PROBE}x{STRIDE_PROBE} probe failed: {text}"
+            )
+        inputs = ", ".join(map(str, shapes))
+        return ModelConfigError(
+            f"{source}: layer {layer.i} ({layer.type}): {text.rstrip('.')}; its inputs (from "
+            f"{layer.f}) have shapes {inputs} in the {STRIDE_PROBE}x{STRIDE_PROBE} stride probe"
+        )
 
     def fuse(self) -> DetectionModel:
         """Fold every BatchNorm that follows a convolution into it (inference only), in place.

@@ -9,6 +9,7 @@ depth ``Z`` and camera coordinates in millimetres. Distortion follows OpenCV's
 from __future__ import annotations
 
 import json
+import math
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -26,6 +27,9 @@ _UNDISTORT_CRITERIA = (cv2.TERM_CRITERIA_COUNT + cv2.TERM_CRITERIA_EPS, 100, 1e-
 @dataclass
 class Intrinsics:
     """Pinhole intrinsics with optional OpenCV distortion.
+
+    The constructor refuses non-finite values (``ValueError`` naming the field), non-positive
+    focal lengths and image sizes that are not non-negative integers.
 
     Attributes:
         fx: Focal length along ``u`` in pixels.
@@ -46,13 +50,20 @@ class Intrinsics:
     dist: np.ndarray = field(default_factory=lambda: np.zeros(0))
 
     def __post_init__(self) -> None:
-        self.fx, self.fy, self.cx, self.cy = map(float, (self.fx, self.fy, self.cx, self.cy))
-        self.width, self.height = int(self.width), int(self.height)
-        self.dist = np.asarray(self.dist if self.dist is not None else [], np.float64).reshape(-1)
+        # a robot turns these into millimetres: NaN or inf here would reach every 3-D output
+        for name in ("fx", "fy", "cx", "cy"):
+            value = float(getattr(self, name))
+            if not math.isfinite(value):
+                raise ValueError(f"Intrinsics: {name} must be a finite number, got {value}")
+            setattr(self, name, value)
         if not (self.fx > 0 and self.fy > 0):
             raise ValueError(
                 f"Intrinsics: focal lengths must be positive, got fx={self.fx}, fy={self.fy}"
             )
+        self.width, self.height = _size(self.width, "width"), _size(self.height, "height")
+        self.dist = np.asarray(self.dist if self.dist is not None else [], np.float64).reshape(-1)
+        if not np.isfinite(self.dist).all():
+            raise ValueError(f"Intrinsics: dist must be finite, got {self.dist.tolist()}")
 
     @property
     def matrix(self) -> np.ndarray:
@@ -62,7 +73,7 @@ class Intrinsics:
     @property
     def focal(self) -> float:
         """Mean focal length ``(fx + fy) / 2`` in pixels (for isotropic sizes)."""
-        return 0.5 * (self.fx + self.fy)
+        return 0.5 * self.fx + 0.5 * self.fy  # the same number as (fx + fy) / 2, never overflows
 
     @property
     def has_distortion(self) -> bool:
@@ -78,7 +89,7 @@ class Intrinsics:
         ``camera_matrix`` with ``dist`` / ``dist_coeffs`` / ``D``.
 
         Raises:
-            ValueError: naming ``source`` and the missing key.
+            ValueError: naming ``source`` and the missing key or the bad value.
         """
         if "camera" in data and isinstance(data["camera"], dict):
             merged = {k: data[k] for k in ("width", "height") if k in data}
@@ -99,12 +110,15 @@ class Intrinsics:
         dist = data.get("dist", data.get("dist_coeffs", data.get("D")))
         if isinstance(dist, dict):
             dist = dist.get("data")
-        return cls(
-            **values,
-            width=data.get("width", 0),
-            height=data.get("height", 0),
-            dist=np.zeros(0) if dist is None else dist,
-        )
+        try:
+            return cls(
+                **values,
+                width=data.get("width", 0),
+                height=data.get("height", 0),
+                dist=np.zeros(0) if dist is None else dist,
+            )
+        except ValueError as err:
+            raise ValueError(f"{source}: {err}") from err
 
     @classmethod
     def from_file(cls, path: str | Path) -> Intrinsics:
@@ -167,6 +181,17 @@ class Intrinsics:
             x, y = _distort(x, y, self.dist)
         uv = np.stack([self.fx * x + self.cx, self.fy * y + self.cy], axis=1)
         return uv.reshape(pts.shape[:-1] + (2,))
+
+
+def _size(value, name: str) -> int:
+    """An image side in pixels: a non-negative integer (``640.0`` from JSON is fine)."""
+    try:
+        v = float(value)
+    except (TypeError, ValueError):
+        v = math.nan
+    if not (math.isfinite(v) and v >= 0 and v == int(v)):
+        raise ValueError(f"Intrinsics: {name} must be an integer >= 0 (0: unknown), got {value!r}")
+    return int(v)
 
 
 def _distort(x: np.ndarray, y: np.ndarray, dist: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

@@ -67,12 +67,20 @@ def test_resume_reaches_the_same_weights(tiny_data, tmp_path):
     resumed = train(resume=half.last)
     a, b = load_checkpoint(straight.last), load_checkpoint(resumed.last)
     assert b["epoch"] == 1
+    _assert_same_weights(a, b, "last.pt")
+    # best.pt too: the tiny runs score a fitness of exactly 0.0, which must survive the resume
+    a, b = load_checkpoint(straight.best), load_checkpoint(resumed.best)
+    assert a["best_fitness"] == b["best_fitness"] and a["epoch"] == b["epoch"]
+    _assert_same_weights(a, b, "best.pt")
+    rows = list(csv.DictReader((resumed.run_dir / "results.csv").open()))
+    assert [r["epoch"] for r in rows] == ["1", "2"]
+
+
+def _assert_same_weights(a: dict, b: dict, what: str) -> None:
     for key in ("state_dict", "ema"):
         assert a[key].keys() == b[key].keys()
         for name in a[key]:
-            assert torch.equal(a[key][name], b[key][name]), f"{key}.{name} differs after resume"
-    rows = list(csv.DictReader((resumed.run_dir / "results.csv").open()))
-    assert [r["epoch"] for r in rows] == ["1", "2"]
+            assert torch.equal(a[key][name], b[key][name]), f"{what} {key}.{name} differs"
 
 
 def test_nan_loss_stops_and_keeps_last_good_checkpoint(tiny_data, tmp_path):
