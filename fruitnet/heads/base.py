@@ -19,6 +19,11 @@ A head is the last layer of a :class:`~fruitnet.models.model.DetectionModel`:
   equivalents (same numbers), :attr:`Head.anchor_axis` is the dynamic anchor axis of the decoded
   output, and :attr:`Head.quant_branches` names the convolution branches INT8 may quantise (the
   decode after them stays float).
+* **masks** — :attr:`Head.mask_count` is the number of masks a head predicts per instance (0 for
+  box heads; 1 visible; 2 visible then amodal). A mask head's eval output is a tuple whose first
+  element :meth:`Head.split_decoded` reads; :meth:`Head.split_masks` returns the per-anchor mask
+  coefficients ``[B, A, mask_count·nm]`` and the prototypes ``[B, nm, Hp, Wp]``. Its criterion is
+  called ``criterion(raw, targets, masks=..., amodal_masks=...)``.
 """
 
 from __future__ import annotations
@@ -47,6 +52,8 @@ class Head(nn.Module, abc.ABC):
     anchor_axis: ClassVar[int]
     #: Sub-module name prefixes of the head's convolution branches (quantised by INT8).
     quant_branches: ClassVar[tuple[str, ...]] = ()
+    #: Masks predicted per instance: 0 (boxes only), 1 (visible), 2 (visible, then amodal).
+    mask_count: int = 0
 
     _layouts: ClassVar[dict[str, type[Head]]] = {}
 
@@ -92,6 +99,12 @@ class Head(nn.Module, abc.ABC):
     @abc.abstractmethod
     def split_decoded(cls, pred: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """Decoded predictions → ``boxes [B, A, 4]`` (xyxy pixels) and ``scores [B, A, nc]``."""
+
+    @classmethod
+    def split_masks(cls, pred: object) -> tuple[torch.Tensor, torch.Tensor] | None:
+        """Decoded predictions → mask ``coefficients [B, A, K]`` and ``protos [B, nm, Hp, Wp]``,
+        or ``None`` for a head without masks (the default)."""
+        return None
 
     def prepare_export(self) -> None:  # noqa: B027  (optional hook: nothing to swap by default)
         """Swap training-time parts for export-friendly ones that compute the same numbers."""

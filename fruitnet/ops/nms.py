@@ -22,7 +22,8 @@ def non_max_suppression(
     agnostic: bool = False,
     multi_label: bool = False,
     max_nms: int = 30000,
-) -> list[torch.Tensor]:
+    return_indices: bool = False,
+) -> list[torch.Tensor] | tuple[list[torch.Tensor], list[torch.Tensor]]:
     """Class-aware NMS on a batch of candidate boxes.
 
     Args:
@@ -35,11 +36,14 @@ def non_max_suppression(
         agnostic: One NMS over all classes instead of one per class.
         multi_label: Let one box carry several classes above ``conf`` (used for mAP).
         max_nms: Boxes entering NMS per image (highest scores first).
+        return_indices: Also return, per image, the anchor index ``[n]`` (int64) of each kept
+            row, to gather per-anchor extras such as mask coefficients.
 
     Returns:
-        One ``[n, 6]`` tensor per image: ``x1, y1, x2, y2, score, class``.
+        One ``[n, 6]`` tensor per image: ``x1, y1, x2, y2, score, class`` (and the anchor
+        indices when ``return_indices``).
     """
-    out = []
+    out, indices = [], []
     for b in range(boxes.shape[0]):
         if multi_label:
             anchor, cls = (scores[b] > conf).nonzero(as_tuple=True)
@@ -51,10 +55,11 @@ def non_max_suppression(
         box = boxes[b][anchor]
         if classes is not None:
             keep = torch.isin(cls, torch.as_tensor(classes, device=cls.device))
-            box, score, cls = box[keep], score[keep], cls[keep]
+            box, score, cls, anchor = box[keep], score[keep], cls[keep], anchor[keep]
         if score.numel() > max_nms:
             top = score.topk(max_nms).indices
-            box, score, cls = box[top], score[top], cls[top]
+            box, score, cls, anchor = box[top], score[top], cls[top], anchor[top]
         keep = batched_nms(box, score, torch.zeros_like(cls) if agnostic else cls, iou)[:max_det]
         out.append(torch.cat([box[keep], score[keep, None], cls[keep, None].float()], 1))
-    return out
+        indices.append(anchor[keep])
+    return (out, indices) if return_indices else out
