@@ -3,8 +3,13 @@
 Exit codes: 0 written, 2 bad input (an --out that is empty or a file, negative counts, no images
 to render, an --imgsz outside [1, 8192]).
 
+With ``--segments`` the labels are segmentation polygons: visible masks in ``labels/``, amodal
+masks in ``labels_amodal/`` (line for line) and COCO ``annotations/instances_<split>.json``; the
+images are those of the same seed without it.
+
 Example:
     fruitnet synth --out datasets/orchard --train 400 --val 100 --imgsz 320 --seed 0
+    fruitnet synth --out datasets/orchard-seg --segments
 """
 
 from __future__ import annotations
@@ -24,6 +29,11 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--kind", choices=("apple", "tomato"), default="apple")
     p.add_argument("--workers", type=int, default=None, help="processes (default: CPU count)")
     p.add_argument("--format", choices=("jpg", "png"), default="jpg", help="image format")
+    p.add_argument(
+        "--segments",
+        action="store_true",
+        help="write polygon labels (visible in labels/, amodal in labels_amodal/) and COCO json",
+    )
 
 
 def check_args(args: argparse.Namespace) -> None:
@@ -51,12 +61,13 @@ def run(args: argparse.Namespace) -> int:
     t0 = time.perf_counter()
     yaml_path = generate_dataset(
         args.out, args.train, args.val, args.imgsz, args.seed, args.kind, args.workers,
-        args.format, args.test,
+        args.format, args.test, segments=args.segments,
     )  # fmt: skip
     n = args.train + args.val + args.test
     dt = time.perf_counter() - t0
+    what = "images with segment labels" if args.segments else "images"
     print(
-        f"wrote {n} images to {yaml_path.parent} in {dt:.1f} s ({n / dt:.1f} img/s); "
+        f"wrote {n} {what} to {yaml_path.parent} in {dt:.1f} s ({n / dt:.1f} img/s); "
         f"data config: {yaml_path}"
     )
     return 0

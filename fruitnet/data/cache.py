@@ -13,7 +13,8 @@ import logging
 import os
 from pathlib import Path
 
-CACHE_VERSION = 1
+#: 2: records carry ``amodal_segments`` and polygon checks have their own issue kinds.
+CACHE_VERSION = 2
 #: ``labels/train`` -> ``labels/train.fruitnet-cache.json`` (Ultralytics owns ``.cache``).
 CACHE_SUFFIX = ".fruitnet-cache.json"
 LOGGER = logging.getLogger("fruitnet.data")

@@ -163,8 +163,51 @@ def image_to_label_path(image: Path) -> Path:
     return Path(s).with_suffix(".txt")
 
 
-#: What a ``data: {synthetic: {...}}`` entry generates unless it says otherwise.
-SYNTHETIC_SPEC = {"kind": "apple", "train": 200, "val": 50, "imgsz": 320, "seed": 0, "workers": 1}
+#: What a ``data: {synthetic: {...}}`` entry generates unless it says otherwise. ``segments: true``
+#: (or ``task: segment``) writes segmentation labels (visible + amodal polygons, COCO json).
+SYNTHETIC_SPEC = {
+    "kind": "apple",
+    "train": 200,
+    "val": 50,
+    "imgsz": 320,
+    "seed": 0,
+    "workers": 1,
+    "segments": False,
+}
+
+#: Names an experiment's ``data`` may give instead of a path: the embedded default datasets
+#: (train 400, val 100, 320², seed 0), as ``(kind, task)``.
+DATA_NAMES = {
+    "synthetic": ("apple", "detect"),
+    "synthetic-seg": ("apple", "segment"),
+    "synthetic-tomato": ("tomato", "detect"),
+    "synthetic-tomato-seg": ("tomato", "segment"),
+}
+
+
+def _named(data: object) -> tuple[str, str] | None:
+    """``(kind, task)`` of a default-dataset name; a path that exists wins over a name."""
+    if isinstance(data, str) and data in DATA_NAMES and not Path(data).exists():
+        return DATA_NAMES[data]
+    return None
+
+
+def _synthetic_spec(raw: object) -> dict:
+    if not isinstance(raw, dict):
+        raise DataConfigError(f"data.synthetic must be a mapping, got {raw!r}")
+    unknown = sorted(set(raw) - set(SYNTHETIC_SPEC) - {"task"})
+    if unknown:
+        raise DataConfigError(
+            f"data.synthetic: unknown key(s) {unknown}; expected {sorted(SYNTHETIC_SPEC)} or task"
+        )
+    s = {**SYNTHETIC_SPEC, **raw}
+    task = s.pop("task", None)
+    if task not in (None, "detect", "segment"):
+        raise DataConfigError(f"data.synthetic.task must be 'detect' or 'segment', got {task!r}")
+    if task is not None:
+        s["segments"] = task == "segment"
+    s["segments"] = bool(s["segments"])
+    return s
 
 
 def resolve_data(
@@ -173,9 +216,12 @@ def resolve_data(
     """The data YAML an experiment's ``data`` value means — the one place this is decided.
 
     Args:
-        data: ``None`` (the embedded default dataset, generated once under ``$FRUITNET_HOME``), a
-            ``{"synthetic": {kind, train, val, imgsz, seed}}`` mapping (generated once under
-            ``root``) or a data YAML path.
+        data: ``None`` or ``"synthetic"`` (the embedded default dataset, generated once under
+            ``$FRUITNET_HOME/datasets/orchard-apple-v1``), ``"synthetic-seg"`` (its segmentation
+            variant, ``orchard-apple-seg-v1``), ``"synthetic-tomato"`` / ``"synthetic-tomato-seg"``
+            (the tomato ones), a ``{"synthetic": {kind, train, val, imgsz, seed, segments}}``
+            mapping (generated once under ``root``; ``task: segment`` = ``segments: true``) or a
+            data YAML path. An existing file or folder of a name's spelling is taken as a path.
         root: Where synthetic mappings are generated (default ``$FRUITNET_HOME/datasets``).
 
     Returns:
@@ -183,15 +229,20 @@ def resolve_data(
     """
     if data is None:
         return ensure_default_dataset()
+    named = _named(data)
+    if named is not None:
+        return ensure_default_dataset(kind=named[0], task=named[1])
     if isinstance(data, dict) and "synthetic" in data:
-        s = {**SYNTHETIC_SPEC, **data["synthetic"]}
+        s = _synthetic_spec(data["synthetic"])
         folder = Path(root) if root is not None else fruitnet_home() / "datasets"
-        folder = folder / f"{s['kind']}-s{s['seed']}-{s['train']}x{s['val']}-{s['imgsz']}"
+        name = f"{s['kind']}-s{s['seed']}-{s['train']}x{s['val']}-{s['imgsz']}"
+        folder = folder / (f"{name}-seg" if s["segments"] else name)
         if not (folder / "data.yaml").is_file():
             # workers 1 by default: in this process (a fork pool after torch's threads started
             # can hang)
             generate_dataset(folder, train=s["train"], val=s["val"], imgsz=s["imgsz"],
-                             seed=s["seed"], kind=s["kind"], workers=s["workers"])  # fmt: skip
+                             seed=s["seed"], kind=s["kind"], workers=s["workers"],
+                             segments=s["segments"])  # fmt: skip
         return (folder / "data.yaml").resolve()
     if isinstance(data, dict):
         raise DataConfigError(f"data {data!r}: expected a data YAML path or {{synthetic: {{...}}}}")
@@ -202,6 +253,9 @@ def data_names(data: str | os.PathLike | dict | None) -> list[str]:
     """Class names of an experiment's ``data`` value, without generating synthetic data."""
     if data is None:
         return list(CLASSES["apple"])
+    named = _named(data)
+    if named is not None:
+        return list(CLASSES[named[0]])
     if isinstance(data, dict) and "synthetic" in data:
         return list(CLASSES[data["synthetic"].get("kind", SYNTHETIC_SPEC["kind"])])
     return list(load_data_config(data).names.values())

@@ -18,6 +18,7 @@ from fruitnet.data.augment import build_transform, merge_augment, moves_boxes, r
 from fruitnet.data.config import DataConfig
 from fruitnet.data.formats import LabelRecord
 from fruitnet.data.letterbox import letterbox, rect_batch_shapes
+from fruitnet.data.masks import instance_masks, overlap_index_map
 from fruitnet.data.mosaic import Sample, mosaic4
 from fruitnet.data.scan import scan_data_split
 from fruitnet.data.validate import ValidationReport
@@ -40,14 +41,49 @@ def masks_to_boxes(masks: list[np.ndarray]) -> np.ndarray:
     return out
 
 
+def pack_bits(masks: list[np.ndarray]) -> list[np.ndarray]:
+    """0/1 masks packed 8 to a uint8 plane (mask k is bit ``k % 8`` of plane ``k // 8``).
+
+    Every geometric step of the pipeline moves mask pixels without mixing them (nearest
+    neighbour, crops, flips, zero fill), so bit planes go through it unchanged and the warp
+    runs once per 8 masks instead of once per mask.
+    """
+    planes = []
+    for start in range(0, len(masks), 8):
+        plane = np.zeros(masks[start].shape, np.uint8)
+        for bit, m in enumerate(masks[start : start + 8]):
+            x, y, w, h = cv2.boundingRect((m != 0).view(np.uint8))  # only the mask's window
+            win = np.s_[y : y + h, x : x + w]
+            plane[win] |= (m[win] != 0).view(np.uint8) << bit
+        planes.append(plane)
+    return planes
+
+
+def unpack_bit(planes: list[np.ndarray], k: int) -> np.ndarray:
+    """Mask ``k`` (0/1 uint8) of :func:`pack_bits` planes."""
+    return (planes[k // 8] >> (k % 8)) & 1
+
+
 class YoloDataset(Dataset):
     """Images and YOLO labels, validated, with Ultralytics-style augmentation.
 
     Each item is a dict: ``img`` uint8 ``[3, H, W]`` RGB, ``cls`` ``[n]`` float32, ``bboxes``
-    ``[n, 4]`` float32 ``cx, cy, w, h`` normalised to the network input, ``im_file``,
-    ``ori_shape`` ``(h0, w0)``, ``ratio_pad`` ``((rh, rw), (pad_w, pad_h))`` and ``masks``
-    (``[n, H/mask_ratio, W/mask_ratio]`` uint8, or ``None``). ``ratio_pad`` maps predictions back
-    to original pixels for non-augmented (validation) samples.
+    ``[n, 4]`` float32 ``cx, cy, w, h`` normalised to the network input, ``im_file``, ``index``
+    (into :attr:`labels`), ``ori_shape`` ``(h0, w0)``, ``ratio_pad`` ``((rh, rw), (pad_w,
+    pad_h))``, ``masks`` and ``amodal_masks``. ``ratio_pad`` maps predictions back to original
+    pixels for non-augmented (validation) samples.
+
+    Masks (``use_masks``): ``[n, H/r, W/r]`` uint8 per instance (r = ``mask_ratio``; instances
+    may overlap), or with ``overlap_mask`` one ``[H/r, W/r]`` index map (value ``j + 1`` =
+    instance ``j``, smaller instances on top, :func:`~fruitnet.data.masks.overlap_index_map`).
+    Amodal masks (``use_amodal``) are always per instance, ``[n, H/r, W/r]``; an instance without
+    an amodal polygon gets its visible mask. Otherwise these keys are ``None``.
+
+    Visible and amodal masks are rasterised from the polygons at the resized image size and
+    travel through mosaic, letterbox and the albumentations pipeline together (one call, so one
+    set of random parameters). After a geometric transform each box is the tight box of its
+    visible mask, and an instance whose visible mask left the image is dropped with its amodal
+    mask.
 
     Attributes:
         labels: The usable records (skipped images and dropped rows are in ``report``).
@@ -68,11 +104,15 @@ class YoloDataset(Dataset):
         mask_ratio: int = 4,
         report: ValidationReport | None = None,
         cache_images: bool = False,
+        use_amodal: bool = False,
+        overlap_mask: bool = False,
     ) -> None:
         self.labels = [self._drop_crowd(r) if training else r for r in records]
         self.names = dict(names)
         self.imgsz, self.training, self.rect, self.stride = imgsz, training, rect, stride
-        self.use_masks, self.mask_ratio = use_masks, mask_ratio
+        # Amodal masks need the visible ones: they give the boxes after a geometric transform.
+        self.use_masks, self.use_amodal = use_masks or use_amodal, use_amodal
+        self.mask_ratio, self.overlap_mask = int(mask_ratio), overlap_mask
         self.report = report or ValidationReport()
         self.hyp = merge_augment(augment)
         self.augment = training
@@ -105,9 +145,11 @@ class YoloDataset(Dataset):
             return r
         keep = ~r.iscrowd
         segs = [s for s, k in zip(r.segments, keep) if k] if r.segments else []
+        amodal = [s for s, k in zip(r.amodal_segments, keep) if k] if r.amodal_segments else []
         return LabelRecord(
-            r.im_file, r.shape, r.cls[keep], r.bboxes[keep], segs, r.iscrowd[keep], r.label_file
-        )
+            r.im_file, r.shape, r.cls[keep], r.bboxes[keep], segs, r.iscrowd[keep], r.label_file,
+            amodal_segments=amodal if any(amodal) else [],
+        )  # fmt: skip
 
     def __len__(self) -> int:
         return len(self.labels)
@@ -160,19 +202,10 @@ class YoloDataset(Dataset):
             )
         return cv2.cvtColor(img, cv2.COLOR_BGR2RGB)
 
-    def _masks(self, rec: LabelRecord, h: int, w: int, boxes: np.ndarray) -> list[np.ndarray]:
-        out = []
-        for i in range(len(rec)):
-            m = np.zeros((h, w), np.uint8)
-            polys = rec.segments[i] if rec.segments else []
-            if polys:
-                pts = [np.round(p * np.array([w, h])).astype(np.int32) for p in polys]
-                cv2.fillPoly(m, pts, 1)
-            else:
-                x1, y1, x2, y2 = np.round(boxes[i]).astype(int)
-                m[y1:y2, x1:x2] = 1
-            out.append(m)
-        return out
+    @staticmethod
+    def _masks(rec: LabelRecord, h: int, w: int, amodal: bool = False) -> list[np.ndarray]:
+        """Per-instance uint8 masks at ``(h, w)`` (filled boxes for instances without polygons)."""
+        return list(instance_masks(rec, (h, w), amodal).view(np.uint8))
 
     def _read_resized(self, index: int) -> tuple[np.ndarray, tuple[int, int]]:
         img = self._read(index)
@@ -190,8 +223,9 @@ class YoloDataset(Dataset):
         img, (h0, w0) = cached if cached is not None else self._read_resized(index)
         h, w = img.shape[:2]
         boxes = _xywhn_to_xyxy(rec.bboxes, w, h)
-        masks = self._masks(rec, h, w, boxes) if self.use_masks else None
-        return Sample(img, boxes, rec.cls.copy(), masks), (h0, w0)
+        masks = self._masks(rec, h, w) if self.use_masks else None
+        amodal = self._masks(rec, h, w, amodal=True) if self.use_amodal else None
+        return Sample(img, boxes, rec.cls.copy(), masks, amodal), (h0, w0)
 
     def _rng(self, index: int) -> np.random.Generator:
         return np.random.default_rng([self.seed & 0xFFFFFFFFFFFF, self.epoch, index])
@@ -218,43 +252,68 @@ class YoloDataset(Dataset):
             smp, ori_shape = self.load_sample(index)
             h, w = smp.img.shape[:2]
             scale = min(1.0, shape[0] / h, shape[1] / w)  # no upscaling (Ultralytics scaleup=False)
-            img, boxes, masks, ((rh, rw), pad) = letterbox(
-                smp.img, shape, smp.boxes, smp.masks, ratio=scale
+            both = None if smp.masks is None else smp.masks + (smp.amodal or [])
+            img, boxes, both, ((rh, rw), pad) = letterbox(
+                smp.img, shape, smp.boxes, both, ratio=scale
             )
             # Fold load_sample's resize into the ratio: original pixels -> network pixels.
             ratio_pad = ((rh * h / ori_shape[0], rw * w / ori_shape[1]), pad)
-            smp = Sample(img, boxes, smp.cls, masks)
+            masks, amodal = self._split(both, len(smp.cls), smp.amodal is not None)
+            smp = Sample(img, boxes, smp.cls, masks, amodal)
             transform = self.tf_single if self.training else None
         if transform is not None:
             smp = self._apply(transform, smp, rng)
-        return self._to_item(smp, rec.im_file, ori_shape, ratio_pad)
+        return self._to_item(smp, index, rec.im_file, ori_shape, ratio_pad)
+
+    @staticmethod
+    def _split(both: list | None, n: int, with_amodal: bool) -> tuple[list | None, list | None]:
+        """Visible + amodal masks that travelled as one list, apart again."""
+        if both is None:
+            return None, None
+        return both[:n], (both[n:] if with_amodal else None)
 
     def _apply(self, transform, smp: Sample, rng: np.random.Generator) -> Sample:
         reseed(transform, rng)
         if not moves_boxes(transform):  # photometric only: boxes and masks unchanged
-            return Sample(transform(image=smp.img)["image"], smp.boxes, smp.cls, smp.masks)
+            image = transform(image=smp.img)["image"]
+            return Sample(image, smp.boxes, smp.cls, smp.masks, smp.amodal)
         h, w = smp.img.shape[:2]
         boxes = np.clip(smp.boxes, 0, [w, h, w, h])
         ok = (boxes[:, 2] > boxes[:, 0]) & (boxes[:, 3] > boxes[:, 1])
         idx = np.nonzero(ok)[0]
         kwargs = {"image": smp.img, "bboxes": boxes[ok], "idx": idx}
         if smp.masks is not None and len(idx):
-            kwargs["masks"] = [smp.masks[i] for i in idx]
+            # One call, so visible and amodal masks get the same random parameters.
+            amodal = [smp.amodal[i] for i in idx] if smp.amodal is not None else []
+            kwargs["masks"] = pack_bits([smp.masks[i] for i in idx] + amodal)
         out = transform(**kwargs)
         kept = np.asarray(out["idx"], np.int64)
         boxes = np.asarray(out["bboxes"], np.float32).reshape(-1, 4)
-        masks = None
-        if smp.masks is not None:
-            pos = {int(j): k for k, j in enumerate(idx)}
-            masks = [out["masks"][pos[int(j)]] for j in kept] if len(kept) else []
-            if masks:  # masks give tight boxes after rotation/shear
-                tight = masks_to_boxes(masks)
-                good = ~np.isnan(tight[:, 0])
-                boxes, kept = tight[good], kept[good]
-                masks = [m for m, g in zip(masks, good) if g]
-        return Sample(out["image"], boxes, smp.cls[kept], masks)
+        if smp.masks is None:
+            return Sample(out["image"], boxes, smp.cls[kept])
+        pos = {int(j): k for k, j in enumerate(idx)}
+        rows = [pos[int(j)] for j in kept]
+        planes = out.get("masks", [])
+        masks = [unpack_bit(planes, k) for k in rows]
+        amodal = None if smp.amodal is None else [unpack_bit(planes, len(idx) + k) for k in rows]
+        if masks:  # masks give tight boxes after rotation/shear
+            tight = masks_to_boxes(masks)
+            good = ~np.isnan(tight[:, 0])
+            boxes, kept = tight[good], kept[good]
+            masks = [m for m, g in zip(masks, good) if g]
+            if amodal is not None:
+                amodal = [m for m, g in zip(amodal, good) if g]
+        return Sample(out["image"], boxes, smp.cls[kept], masks, amodal)
 
-    def _to_item(self, smp: Sample, im_file: str, ori_shape, ratio_pad) -> dict:
+    def _stack(self, masks: list[np.ndarray] | None, h: int, w: int) -> torch.Tensor:
+        """``[n, h/r, w/r]`` uint8 of per-instance masks (nearest subsampling by r)."""
+        r = self.mask_ratio
+        stack = [m[r // 2 :: r, r // 2 :: r] for m in (masks or [])]
+        return torch.from_numpy(
+            np.stack(stack) if stack else np.zeros((0, h // r, w // r), np.uint8)
+        )
+
+    def _to_item(self, smp: Sample, index: int, im_file: str, ori_shape, ratio_pad) -> dict:
         h, w = smp.img.shape[:2]
         b = np.clip(smp.boxes.reshape(-1, 4), 0, [w, h, w, h])  # a label may overhang the edge
         xywh = np.stack(
@@ -266,21 +325,23 @@ class YoloDataset(Dataset):
             ],
             axis=1,
         ).astype(np.float32)
-        masks = None
+        masks = amodal = None
         if self.use_masks:
-            r = self.mask_ratio
-            stack = [m[r // 2 :: r, r // 2 :: r] for m in (smp.masks or [])]
-            masks = torch.from_numpy(
-                np.stack(stack) if stack else np.zeros((0, h // r, w // r), np.uint8)
-            )
+            masks = self._stack(smp.masks, h, w)
+            if self.overlap_mask:
+                masks = torch.from_numpy(overlap_index_map(masks.numpy()))
+        if self.use_amodal:
+            amodal = self._stack(smp.amodal, h, w)
         return {
             "img": torch.from_numpy(np.ascontiguousarray(smp.img.transpose(2, 0, 1))),
             "cls": torch.from_numpy(smp.cls.astype(np.float32)),
             "bboxes": torch.from_numpy(xywh),
             "im_file": im_file,
+            "index": int(index),
             "ori_shape": tuple(int(v) for v in ori_shape),
             "ratio_pad": ratio_pad,
             "masks": masks,
+            "amodal_masks": amodal,
         }
 
 
@@ -295,6 +356,9 @@ def build_dataset(
     cache: bool = True,
     use_masks: bool = False,
     cache_images: bool = False,
+    use_amodal: bool = False,
+    overlap_mask: bool = False,
+    mask_ratio: int = 4,
 ) -> YoloDataset:
     """Scan, validate and wrap one split of a data config.
 
@@ -308,6 +372,10 @@ def build_dataset(
         stride: Model stride; rect shapes are multiples of it.
         cache: Use the label cache.
         use_masks: Also yield instance masks (from polygons, else filled boxes).
+        use_amodal: Also yield amodal masks (``labels_amodal`` / COCO ``amodal_segmentation``;
+            an instance without one gets its visible mask); implies ``use_masks``.
+        overlap_mask: Visible masks as one index map per image (Ultralytics ``overlap_mask``).
+        mask_ratio: Masks are yielded at ``1/mask_ratio`` of the network input.
         cache_images: Keep the decoded, resized images in RAM (worth it when JPEG decoding
             dominates, e.g. mosaic at 640: four decodes per sample).
 
@@ -324,6 +392,9 @@ def build_dataset(
         rect=rect,
         stride=stride,
         use_masks=use_masks,
+        mask_ratio=mask_ratio,
         report=report,
         cache_images=cache_images,
+        use_amodal=use_amodal,
+        overlap_mask=overlap_mask,
     )

@@ -49,28 +49,43 @@ class RectBatchSampler(Sampler[list[int]]):
         return len(self.batches)
 
 
+def _cat_masks(masks: list[torch.Tensor], stack: bool) -> torch.Tensor:
+    """Concatenate per-instance masks (or stack index maps) in the widest dtype among them."""
+    dtype = max((m.dtype for m in masks), key=lambda d: torch.iinfo(d).bits)
+    masks = [m.to(dtype) for m in masks]
+    return torch.stack(masks, 0) if stack else torch.cat(masks, 0)
+
+
 def collate(items: list[dict]) -> dict:
     """Stack samples into a batch.
 
     Returns:
         ``img`` uint8 ``[B, 3, H, W]``, ``targets`` float32 ``[N, 6]`` = ``(batch_index, class,
-        cx, cy, w, h)`` normalised to the network input, ``im_files``, ``ori_shapes``,
-        ``ratio_pad`` and ``masks`` (``[N, h, w]`` uint8 aligned with ``targets`` or ``None``).
+        cx, cy, w, h)`` normalised to the network input, ``im_files``, ``indices`` (dataset
+        indices of the images), ``ori_shapes``, ``ratio_pad``, ``masks`` and ``amodal_masks``.
+        ``masks`` is uint8 ``[N, h, w]`` aligned row by row with ``targets``, or with
+        ``overlap_mask`` ``[B, h, w]`` index maps (value ``j + 1`` = the image's j-th target;
+        int32 when an image has more than 255); ``amodal_masks`` is ``[N, h, w]``. Either is
+        ``None`` when the dataset does not yield it.
     """
     targets = [
         torch.cat([torch.full((len(it["cls"]), 1), float(i)), it["cls"][:, None], it["bboxes"]], 1)
         for i, it in enumerate(items)
     ]
-    masks = None
+    masks = amodal = None
     if items and items[0]["masks"] is not None:
-        masks = torch.cat([it["masks"] for it in items], 0)
+        masks = _cat_masks([it["masks"] for it in items], stack=items[0]["masks"].ndim == 2)
+    if items and items[0].get("amodal_masks") is not None:
+        amodal = _cat_masks([it["amodal_masks"] for it in items], stack=False)
     return {
         "img": torch.stack([it["img"] for it in items], 0),
         "targets": torch.cat(targets, 0) if targets else torch.zeros((0, 6)),
         "im_files": [it["im_file"] for it in items],
+        "indices": [it.get("index") for it in items],
         "ori_shapes": [it["ori_shape"] for it in items],
         "ratio_pad": [it["ratio_pad"] for it in items],
         "masks": masks,
+        "amodal_masks": amodal,
     }
 
 

@@ -22,13 +22,25 @@ class Sample:
         img: ``[h, w, 3]`` uint8 RGB.
         boxes: ``[N, 4]`` float32 pixel ``x1, y1, x2, y2``.
         cls: ``[N]`` int64.
-        masks: ``N`` ``[h, w]`` uint8 instance masks, or ``None``.
+        masks: ``N`` ``[h, w]`` uint8 visible instance masks, or ``None``.
+        amodal: ``N`` ``[h, w]`` uint8 amodal instance masks, or ``None``.
     """
 
     img: np.ndarray
     boxes: np.ndarray
     cls: np.ndarray
     masks: list[np.ndarray] | None = None
+    amodal: list[np.ndarray] | None = None
+
+
+def _place(masks: list[np.ndarray], s2: int, dst: tuple, src: tuple) -> list[np.ndarray]:
+    """Each mask's ``src`` window copied to the ``dst`` window of an empty ``s2`` canvas."""
+    out = []
+    for m in masks:
+        big = np.zeros((s2, s2), np.uint8)
+        big[dst] = m[src]
+        out.append(big)
+    return out
 
 
 def mosaic4(samples: list[Sample], size: int, center: tuple[int, int]) -> Sample:
@@ -40,7 +52,8 @@ def mosaic4(samples: list[Sample], size: int, center: tuple[int, int]) -> Sample
         center: ``(xc, yc)`` canvas position where the four images meet.
 
     Returns:
-        The canvas sample; boxes are shifted (not yet clipped), masks placed on the canvas.
+        The canvas sample; boxes are shifted (not yet clipped), masks (visible and amodal, when
+        every sample has them) placed on the canvas.
     """
     if len(samples) != 4:
         raise ValueError(f"mosaic4 needs 4 samples, got {len(samples)}")
@@ -48,7 +61,8 @@ def mosaic4(samples: list[Sample], size: int, center: tuple[int, int]) -> Sample
     xc, yc = center
     canvas = np.full((s2, s2, 3), PAD_VALUE, np.uint8)
     with_masks = all(s.masks is not None for s in samples)
-    boxes, cls, masks = [], [], []
+    with_amodal = all(s.amodal is not None for s in samples)
+    boxes, cls, masks, amodal = [], [], [], []
     for i, smp in enumerate(samples):
         h, w = smp.img.shape[:2]
         if i == 0:  # top-left: the image's bottom-right corner sits at the centre
@@ -68,14 +82,15 @@ def mosaic4(samples: list[Sample], size: int, center: tuple[int, int]) -> Sample
         dx, dy = x1a - x1b, y1a - y1b
         boxes.append(smp.boxes + np.array([dx, dy, dx, dy], np.float32))
         cls.append(smp.cls)
+        dst, src = np.s_[y1a:y2a, x1a:x2a], np.s_[y1b:y2b, x1b:x2b]
         if with_masks:
-            for m in smp.masks:
-                big = np.zeros((s2, s2), np.uint8)
-                big[y1a:y2a, x1a:x2a] = m[y1b:y2b, x1b:x2b]
-                masks.append(big)
+            masks += _place(smp.masks, s2, dst, src)
+        if with_amodal:
+            amodal += _place(smp.amodal, s2, dst, src)
     return Sample(
         img=canvas,
         boxes=np.concatenate(boxes).reshape(-1, 4).astype(np.float32),
         cls=np.concatenate(cls).astype(np.int64),
         masks=masks if with_masks else None,
+        amodal=amodal if with_amodal else None,
     )

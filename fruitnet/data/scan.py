@@ -1,7 +1,8 @@
 """Scan a split: list images, validate them and their labels, with the label cache.
 
 Each source of a split (a folder, a ``.txt`` list or a COCO ``.json``) is scanned and cached on its
-own; the records and reports of the sources are concatenated.
+own; the records and reports of the sources are concatenated. The cache key covers the
+``labels_amodal/`` files too, so adding, editing or removing one invalidates it.
 """
 
 from __future__ import annotations
@@ -12,7 +13,12 @@ from pathlib import Path
 
 from fruitnet.data.cache import CACHE_SUFFIX, files_hash, load_cache, save_cache
 from fruitnet.data.config import DataConfig, DataConfigError, image_to_label_path, list_images
-from fruitnet.data.formats import LabelRecord, read_coco_json, read_yolo_label
+from fruitnet.data.formats import (
+    LabelRecord,
+    amodal_label_path,
+    read_coco_json,
+    read_yolo_label,
+)
 from fruitnet.data.validate import ValidationReport, check_image
 
 
@@ -91,7 +97,8 @@ def scan_source(
         if not im_files:
             raise DataConfigError(f"no images found in {source}")
         label_files = [image_to_label_path(Path(p)) for p in im_files]
-        hash_files = im_files + [str(p) for p in label_files]
+        amodal_files = [amodal_label_path(p) for p in label_files]
+        hash_files = im_files + [str(p) for p in label_files + amodal_files if p is not None]
         parent = label_files[0].parent
         cache_file = parent.with_name(parent.name + CACHE_SUFFIX)
     key = files_hash(hash_files, extra=f"nc={nc}|names={sorted((names or {}).items())}")

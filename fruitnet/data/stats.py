@@ -1,4 +1,5 @@
-"""Dataset statistics for reports: class counts and box sizes, next to the validation report."""
+"""Dataset statistics for reports: class counts, box sizes and polygon counts, next to the
+validation report."""
 
 from __future__ import annotations
 
@@ -30,6 +31,10 @@ def format_statistics(records: list[LabelRecord], names: dict[int, str]) -> str:
         "  class counts:",
     ]
     lines += [f"    {i:3d} {names[i]:<20s} {int(c)}" for i, c in enumerate(counts)]
+    n_poly = sum(sum(1 for s in r.segments if s) for r in records)
+    n_amodal = sum(sum(1 for s in r.amodal_segments if s) for r in records)
+    if n_poly or n_amodal:
+        lines.append(f"  instances with a polygon: {n_poly}, with an amodal polygon: {n_amodal}")
     wh = box_sizes_px(records)
     if len(wh):
         q = np.percentile(wh, [0, 5, 50, 95, 100], axis=0)

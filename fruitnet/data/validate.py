@@ -2,26 +2,44 @@
 
 Issue kinds (the keys of :attr:`ValidationReport.counts`):
 
-=====================  ==========================================================  ===========
-kind                   meaning                                                     action
-=====================  ==========================================================  ===========
-image_empty            zero-byte image file                                        image skipped
-image_unreadable       not an image (PIL cannot identify it) / cannot be opened    image skipped
-image_corrupt          decoding fails (broken data)                                image skipped
-image_truncated        JPEG without its end-of-image marker / truncated stream     image skipped
-image_too_small        width or height below 10 px                                 image skipped
-label_columns          row with a column count other than 5 or 1 + 2k (k >= 3)     row dropped
-label_non_numeric      a value that is not a finite number / non-integer class     row dropped
-label_negative_class   class id < 0                                                row dropped
-label_class_range      class id >= nc                                              row dropped
-label_out_of_range     a coordinate outside [0, 1]                                 row dropped
-label_zero_area        box (or polygon) width or height of 0                       row dropped
-label_duplicate        the same row again in one file                              row dropped
-label_missing          no label file: a background image (valid, informational)    kept
-label_empty            empty label file: a background image (valid)                kept
-label_unreadable       label file that cannot be read/decoded                      no labels
-image_size_mismatch    COCO width/height differ from the file (file size is used)  kept
-=====================  ==========================================================  ===========
+=====================  ========================================================  ==================
+kind                   meaning                                                   action
+=====================  ========================================================  ==================
+image_empty            zero-byte image file                                      image skipped
+image_unreadable       not an image (PIL cannot identify it) / cannot be opened  image skipped
+image_corrupt          decoding fails (broken data)                              image skipped
+image_truncated        JPEG without its end-of-image marker / truncated stream   image skipped
+image_too_small        width or height below 10 px                               image skipped
+label_columns          row of 1, 2 or 4 columns (neither box nor polygon)        row dropped
+label_non_numeric      a value that is not a finite number / non-integer class   row dropped
+label_negative_class   class id < 0                                              row dropped
+label_class_range      class id >= nc                                            row dropped
+label_out_of_range     a box coordinate outside [0, 1]                           row dropped
+label_zero_area        box width or height of 0                                  row dropped
+label_duplicate        the same row again in one file                            row dropped
+label_polygon_odd      polygon row with an odd number of coordinates             row dropped
+label_polygon_points   polygon with fewer than 3 distinct points                 row dropped
+label_polygon_range    polygon coordinate outside [-0.01, 1.01] (else clipped)   row dropped
+label_polygon_area     polygon of zero area (collinear points)                   row dropped
+label_mixed_rows       file mixing box and polygon rows (counted once a file)    kept [#]_
+amodal_count_mismatch  labels_amodal file with another row count than labels/    amodal dropped
+amodal_class_mismatch  labels_amodal row whose class differs from labels/        amodal dropped
+amodal_box_row         labels_amodal row that is a box, not a polygon            amodal row dropped
+label_missing          no label file: a background image (valid, informational)  kept
+label_empty            empty label file: a background image (valid)              kept
+label_unreadable       label file that cannot be read/decoded                    no labels
+image_size_mismatch    COCO width/height differ from the file (file size used)   kept
+=====================  ========================================================  ==================
+
+.. [#] Every row is kept; box rows have no polygon, so their instance mask is the filled box.
+   Ultralytics rejects such a file (and its image) outright.
+
+Polygon rows (``cls x1 y1 ... xn yn``, normalised) accept the same 1 % tolerance as Ultralytics
+(``-0.01 <= v <= 1.01``) and are clipped to ``[0, 1]``; box rows keep the strict ``[0, 1]``.
+``amodal_*`` kinds drop the amodal polygons of the whole file (the visible labels stay); a bad
+polygon in a ``labels_amodal`` file is counted under the ``label_polygon_*`` kinds and drops that
+one amodal polygon (the instance falls back to its visible mask). The two files are matched row
+by row over their non-blank lines.
 
 Damage inside JPEG entropy-coded data that libjpeg conceals (it decodes with a warning and fills
 grey) cannot be detected by decoding; broken headers, broken streams and truncation (a missing
@@ -45,6 +63,9 @@ INFO_KINDS = ("label_missing", "label_empty")
 MIN_IMAGE_SIZE = 10
 _EXIF_ORIENTATION = 0x0112
 _EPS = 1e-6
+#: Polygon vertices may overshoot the image by 1 % (Ultralytics' tolerance); they are clipped.
+POLYGON_TOLERANCE = 0.01
+_AREA_EPS = 1e-12
 
 
 @dataclass
@@ -207,20 +228,65 @@ def check_image(path: str | Path) -> tuple[tuple[int, int] | None, str | None, s
     return (h, w), None, None
 
 
-def _parse_row(tokens: list[str]) -> tuple[str | None, np.ndarray | None]:
+def _parse_row(tokens: list[str]) -> tuple[str | None, str | None, np.ndarray | None]:
+    """``(kind, message, None)`` for a row that cannot be a box or polygon, else the values."""
     n = len(tokens)
-    if not (n == 5 or (n >= 7 and n % 2 == 1)):
-        return f"{n} columns (expected 5 for a box or 1+2k, k>=3, for a polygon)", None
+    if n in (1, 2, 4):
+        expected = "expected 5 for a box or 1+2k, k>=3, for a polygon"
+        return "label_columns", f"{n} columns ({expected})", None
+    if n > 5 and n % 2 == 0:
+        return (
+            "label_polygon_odd",
+            f"{n} columns: a polygon needs an even number of coordinates, got {n - 1}",
+            None,
+        )
+    if n == 3:
+        return "label_polygon_points", "polygon with 1 point (at least 3 needed)", None
     try:
         vals = np.array([float(t) for t in tokens], np.float64)
     except ValueError:
         bad = next(t for t in tokens if not _is_float(t))
-        return f"non-numeric value {bad!r}", None
+        return "label_non_numeric", f"non-numeric value {bad!r}", None
     if not np.isfinite(vals).all():
-        return "non-finite value", None
+        return "label_non_numeric", "non-finite value", None
     if vals[0] != int(vals[0]):
-        return f"non-integer class id {tokens[0]!r}", None
-    return None, vals
+        return "label_non_numeric", f"non-integer class id {tokens[0]!r}", None
+    return None, None, vals
+
+
+def polygon_area(pts: np.ndarray) -> float:
+    """Shoelace area of a ``[K, 2]`` polygon (in the units of ``pts`` squared)."""
+    x, y = pts[:, 0].astype(np.float64), pts[:, 1].astype(np.float64)
+    return 0.5 * abs(float(np.dot(x, np.roll(y, -1)) - np.dot(y, np.roll(x, -1))))
+
+
+def check_polygon(coords: np.ndarray) -> tuple[str | None, str | None, np.ndarray | None]:
+    """Check the normalised ``x1 y1 ... xn yn`` of one polygon row.
+
+    Returns:
+        ``(kind, message, None)`` for a bad polygon, else ``(None, None, points [K, 2])`` clipped
+        to ``[0, 1]``.
+    """
+    pts = coords.reshape(-1, 2)
+    n_distinct = len(np.unique(pts, axis=0))
+    if n_distinct < 3:
+        return (
+            "label_polygon_points",
+            f"polygon with {n_distinct} distinct point(s) (at least 3 needed)",
+            None,
+        )
+    out = (coords < -POLYGON_TOLERANCE) | (coords > 1 + POLYGON_TOLERANCE)
+    if out.any():
+        return (
+            "label_polygon_range",
+            f"polygon coordinate {coords[out][0]:g} outside [0, 1] "
+            f"(tolerance {POLYGON_TOLERANCE:g})",
+            None,
+        )
+    pts = np.clip(pts, 0.0, 1.0)
+    if polygon_area(pts) <= _AREA_EPS:
+        return "label_polygon_area", "zero-area polygon", None
+    return None, None, pts.astype(np.float32)
 
 
 def _is_float(t: str) -> bool:
@@ -232,7 +298,7 @@ def _is_float(t: str) -> bool:
 
 
 def check_rows(
-    label_file: str, lines: list[int], rows: list[list[str]], nc: int
+    label_file: str, lines: list[int], rows: list[list[str]], nc: int, dedupe: bool = True
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, list[np.ndarray | None], list[tuple[str, str]]]:
     """Check tokenised YOLO rows; each bad row gets exactly one issue (its first failure).
 
@@ -241,6 +307,8 @@ def check_rows(
         lines: 1-based line number of each row.
         rows: Whitespace-split tokens of each non-blank line.
         nc: Number of classes.
+        dedupe: Drop repeated rows (off for ``labels_amodal`` files, whose rows follow the
+            visible file one for one).
 
     Returns:
         ``(keep [R] bool, cls [R] int64, boxes [R,4] cxcywh, polygons (R entries, [K,2] or None),
@@ -255,9 +323,8 @@ def check_rows(
     seen: set[tuple] = set()
     for i, (lineno, tokens) in enumerate(zip(lines, rows)):
         where = f"{label_file}:{lineno}"
-        problem, vals = _parse_row(tokens)
-        if problem is not None:
-            kind = "label_columns" if "columns" in problem else "label_non_numeric"
+        kind, problem, vals = _parse_row(tokens)
+        if kind is not None:
             issues.append((kind, f"{where}: {problem}; row dropped"))
             continue
         c, coords = int(vals[0]), vals[1:]
@@ -267,25 +334,30 @@ def check_rows(
         if c >= nc:
             issues.append(("label_class_range", f"{where}: class id {c} >= nc={nc}; row dropped"))
             continue
-        if (coords < -_EPS).any() or (coords > 1 + _EPS).any():
-            bad = coords[(coords < -_EPS) | (coords > 1 + _EPS)][0]
-            issues.append(
-                ("label_out_of_range", f"{where}: coordinate {bad:g} outside [0, 1]; row dropped")
-            )
-            continue
-        coords = np.clip(coords, 0.0, 1.0)
         if len(coords) == 4:
-            box = coords
+            if (coords < -_EPS).any() or (coords > 1 + _EPS).any():
+                bad = coords[(coords < -_EPS) | (coords > 1 + _EPS)][0]
+                issues.append(
+                    (
+                        "label_out_of_range",
+                        f"{where}: coordinate {bad:g} outside [0, 1]; row dropped",
+                    )
+                )
+                continue
+            box = np.clip(coords, 0.0, 1.0)
+            if box[2] <= 0 or box[3] <= 0:
+                issues.append(("label_zero_area", f"{where}: zero-area box; row dropped"))
+                continue
         else:
-            pts = coords.reshape(-1, 2)
+            kind, problem, pts = check_polygon(coords)
+            if kind is not None:
+                issues.append((kind, f"{where}: {problem}; row dropped"))
+                continue
             lo, hi = pts.min(0), pts.max(0)
             box = np.concatenate([(lo + hi) / 2, hi - lo])
-            polys[i] = pts.astype(np.float32)
-        if box[2] <= 0 or box[3] <= 0:
-            issues.append(("label_zero_area", f"{where}: zero-area box; row dropped"))
-            continue
+            polys[i] = pts
         key = tuple(vals.tolist())
-        if key in seen:
+        if dedupe and key in seen:
             issues.append(("label_duplicate", f"{where}: duplicate row; row dropped"))
             continue
         seen.add(key)

@@ -33,6 +33,7 @@ KEYS = {
     "depth_mm",
     "center_cam_mm",
     "ripeness",
+    "cultivar",
     "mean_rgb",
     "calyx_px",
     "calyx_visible",
@@ -54,6 +55,7 @@ def test_ground_truth_self_consistent(kind: str) -> None:
         assert 3 <= len(fruits) <= 12
         for o in gt["objects"]:
             assert set(o) == KEYS
+            assert o["cultivar"] in (("red", "green", "yellow") if kind == "apple" else (None,))
             vis, amo = decode_rle(o["visible_mask"]), decode_rle(o["amodal_mask"])
             assert vis.shape == (160, 160) and not (vis & ~amo).any()
             assert o["occlusion"] == pytest.approx(1 - vis.sum() / amo.sum(), abs=1e-6)

@@ -22,7 +22,7 @@ GOOD_ROWS = [
     "0 0.5 0.5 0.2 0.2",  # 8 duplicate of line 1
     "1 0.2 0.25 0.1 0.1",  # 9 ok
     "1 0.1 0.1 0.3 0.1 0.3 0.3 0.1 0.3",  # 10 ok polygon
-    "0 0.1 0.1 0.3 0.1 0.3",  # 11 wrong column count (6)
+    "0 0.1 0.1 0.3 0.1 0.3",  # 11 polygon with an odd number of coordinates (6 columns)
 ]
 
 
@@ -57,7 +57,9 @@ def test_report_counts_and_messages(bad_dataset: Path) -> None:
         "image_corrupt": 1,
         "image_empty": 1,
         "image_unreadable": 1,
-        "label_columns": 2,
+        "label_columns": 1,
+        "label_polygon_odd": 1,
+        "label_mixed_rows": 1,
         "label_non_numeric": 1,
         "label_out_of_range": 1,
         "label_class_range": 1,
@@ -78,7 +80,8 @@ def test_report_counts_and_messages(bad_dataset: Path) -> None:
         f"{lab}:6: negative class id -1; row dropped",
         f"{lab}:7: zero-area box; row dropped",
         f"{lab}:8: duplicate row; row dropped",
-        f"{lab}:11: 6 columns (expected 5 for a box or 1+2k, k>=3, for a polygon); row dropped",
+        f"{lab}:11: 6 columns: a polygon needs an even number of coordinates, got 5; row dropped",
+        f"{lab}: 2 box rows among 1 polygon rows; rows kept, box rows get box masks",
         f"{img / 'truncated.jpg'}: truncated JPEG; image skipped",
         f"{img / 'empty.jpg'}: zero-byte image file; image skipped",
         f"{img / 'notimage.jpg'}: not an image file; image skipped",
@@ -86,11 +89,12 @@ def test_report_counts_and_messages(bad_dataset: Path) -> None:
     for line in expected:
         assert line in rep.messages, line
     assert any(m.startswith(f"{img / 'corrupt.jpg'}: corrupt image") for m in rep.messages)
-    assert rep.problems["label_columns"] == 2 and "label_empty" not in rep.problems
+    assert rep.problems["label_columns"] == 1 and "label_empty" not in rep.problems
     good = next(r for r in ds.labels if r.im_file.endswith("good.jpg"))
     np.testing.assert_array_equal(good.cls, [0, 1, 1])
     np.testing.assert_allclose(good.bboxes[2], [0.2, 0.2, 0.2, 0.2], atol=1e-6)  # polygon box
-    assert "label_columns: 2" in rep.summary()
+    assert [len(s) for s in good.segments] == [0, 0, 1]  # mixed file: polygons kept per row
+    assert "label_columns: 1" in rep.summary()
 
 
 @pytest.mark.parametrize("training", [False, True])

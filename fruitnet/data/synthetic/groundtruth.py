@@ -5,7 +5,9 @@ mask includes its own calyx pixels (the calyx is part of the fruit surface). Box
 ``[x1, y1, x2, y2]`` with exclusive ``x2, y2`` (max index + 1). A fruit is labelled when its
 visible area is at least 5% of its amodal area and at least 16 px; a calyx when at least 30% and
 16 px of it are visible. ``calyx_px`` is where the calyx is drawn: ``centre_px + r_px·(dx, dy)``
-of its 3-D direction (the weak-perspective disc model of :mod:`camera`).
+of its 3-D direction (the weak-perspective disc model of :mod:`camera`). ``cultivar`` is the
+apple colour variety of :mod:`scene` (``red``/``green``/``yellow``; ``None`` for tomatoes, and a
+calyx carries its fruit's).
 """
 
 from __future__ import annotations
@@ -104,6 +106,7 @@ def build_ground_truth(scene: Scene, frame: Frame) -> dict:
                 "depth_mm": round(float(f.center[2]), 3),
                 "center_cam_mm": _r(f.center),
                 "ripeness": round(float(f.ripeness), 4),
+                "cultivar": f.cultivar,
             }
         )
         fruit.update(_no_calyx())
@@ -138,6 +141,7 @@ def build_ground_truth(scene: Scene, frame: Frame) -> dict:
                         "depth_mm": round(float(c3[2]), 3),
                         "center_cam_mm": _r(c3),
                         "ripeness": round(float(f.ripeness), 4),
+                        "cultivar": f.cultivar,
                     }
                 )
                 calyx_obj.update(_no_calyx())

@@ -3,6 +3,17 @@
 Nothing here draws; :mod:`render` turns a :class:`Scene` into pixels. Sizes are real ones: apples
 60–90 mm, tomatoes 40–80 mm, leaves 50–110 mm long, at 400–1400 mm from the camera, so that with
 the default 50° field of view fruits are mostly 15–80 px across at 320 px.
+
+Apple colour varies as in a mixed orchard: each apple's cultivar is drawn red / green / yellow with
+probabilities 0.55 / 0.25 / 0.20, then a ripeness uniform in that cultivar's range (red 0.6–1.0,
+green 0.05–0.4, yellow 0.4–0.8). A red apple's albedo is its red blended with the green of an
+unripe apple, 50 % red at ripeness 0.6 up to fully red at 1.0 (so half-ripe reds are orange-brown);
+green and yellow apples keep their own colour. Every fruit's albedo is then scaled by a brightness
+factor uniform in 0.85–1.1 and mixed with a streak colour (up to 35 %) by its texture; scene light,
+exposure and tint act on top. In the rendered images (30 frames, seed 0) a red-hue rule wide enough
+for 80 % of red-apple pixels (OpenCV hue within 17 of 0) covers under 1 % of green and yellow
+ones, so colour cannot stand in for a fruit mask. Tomatoes are ripe (red, 55 %) or unripe (green),
+which their class names already say; their ``cultivar`` is ``None``.
 """
 
 from __future__ import annotations
@@ -40,6 +51,7 @@ class Fruit:
         calyx_dir: Unit vector from the centre to the calyx (tomatoes), facing the camera.
         calyx_angle: In-plane rotation of the calyx star (radians).
         texture_seed: Seed of the fruit's colour texture.
+        cultivar: Apple colour variety, ``red``, ``green`` or ``yellow`` (``None`` for tomatoes).
     """
 
     center: np.ndarray
@@ -51,6 +63,7 @@ class Fruit:
     calyx_dir: np.ndarray | None = None
     calyx_angle: float = 0.0
     texture_seed: int = 0
+    cultivar: str | None = None
 
 
 @dataclass
@@ -94,17 +107,24 @@ class Scene:
     noise_std: float = 0.0
 
 
-def _apple(rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray, str, float, float]:
-    name = ("red", "green", "yellow")[rng.choice(3, p=[0.55, 0.25, 0.2])]
+#: Probabilities of the apple cultivars, in the order of :data:`APPLE_CULTIVARS`.
+APPLE_CULTIVARS = ("red", "green", "yellow")
+APPLE_CULTIVAR_P = (0.55, 0.25, 0.2)
+
+_Draw = tuple[np.ndarray, np.ndarray, str, float, float, str | None]
+
+
+def _apple(rng: np.random.Generator) -> _Draw:
+    name = APPLE_CULTIVARS[rng.choice(3, p=list(APPLE_CULTIVAR_P))]
     ripe, streak, (lo, hi) = _APPLE_COLOURS[name]
     ripeness = float(rng.uniform(lo, hi))
     unripe = np.array(_APPLE_COLOURS["green"][0])
     mix = np.clip((ripeness - lo) / (hi - lo) * 0.5 + 0.5, 0, 1) if name == "red" else 1.0
     albedo = mix * np.array(ripe) + (1 - mix) * unripe
-    return albedo, np.array(streak), "apple", ripeness, float(rng.uniform(60, 90))
+    return albedo, np.array(streak), "apple", ripeness, float(rng.uniform(60, 90)), name
 
 
-def _tomato(rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray, str, float, float]:
+def _tomato(rng: np.random.Generator) -> _Draw:
     if rng.random() < 0.55:
         ripeness = float(rng.uniform(0.7, 1.0))
         albedo = np.array([0.86, 0.10 + 0.25 * (1 - ripeness), 0.05])
@@ -113,7 +133,7 @@ def _tomato(rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray, str, floa
         ripeness = float(rng.uniform(0.0, 0.35))
         albedo = np.array([0.42 + 0.4 * ripeness, 0.68, 0.22])
         name, streak = "tomato_unripe", np.array([0.62, 0.80, 0.35])
-    return albedo, streak, name, ripeness, float(rng.uniform(40, 80))
+    return albedo, streak, name, ripeness, float(rng.uniform(40, 80)), None
 
 
 def _fruits(rng: np.random.Generator, cam: Intrinsics, kind: str) -> list[Fruit]:
@@ -121,10 +141,11 @@ def _fruits(rng: np.random.Generator, cam: Intrinsics, kind: str) -> list[Fruit]
     n_clusters = int(rng.integers(1, 4))
     centres = rng.uniform([0.15, 0.15], [0.85, 0.85], (n_clusters, 2)) * [cam.width, cam.height]
     cluster_z = rng.uniform(420, 1150, n_clusters)
+    draw = _apple if kind == "apple" else _tomato
     fruits = []
     for _ in range(n):
         k = int(rng.integers(n_clusters))
-        albedo, streak, name, ripeness, diam = (_apple if kind == "apple" else _tomato)(rng)
+        albedo, streak, name, ripeness, diam, cultivar = draw(rng)
         z = float(np.clip(cluster_z[k] + rng.normal(0, 120), 400, 1400))
         spread = 0.18 * cam.width
         u, v = np.clip(centres[k] + rng.normal(0, spread, 2), 0, [cam.width - 1, cam.height - 1])
@@ -148,6 +169,7 @@ def _fruits(rng: np.random.Generator, cam: Intrinsics, kind: str) -> list[Fruit]
                 calyx_dir,
                 calyx_angle,
                 int(rng.integers(2**31)),
+                cultivar,
             )
         )
     return fruits
