@@ -45,6 +45,9 @@ train:                  # tuned for a short CPU schedule (Ultralytics: 100 epoch
   exist_ok: false
   plots: true
   loss: {}              # head loss gains, e.g. {box: 7.5, cls: 0.5, dfl: 1.5}
+  mask_ratio: 4         # mask heads: training masks at 1/mask_ratio of the input (the prototypes')
+  overlap_mask: false   # mask heads: true = one index map per image (Ultralytics' default; no
+                        # overlapping masks), false = one mask per instance (amodal masks overlap)
 
 augment:                # Ultralytics' defaults plus the papers' photometric set (0 = off)
   hsv_h: 0.015

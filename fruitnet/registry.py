@@ -34,6 +34,12 @@ records, next to the class, the few facts the builder needs to turn a YAML row
     keyword argument unless the YAML sets it. This is how the ``Detect`` head picks its YOLO11
     class branch from the graph it sits on, without the builder knowing either class.
 
+``scaled_args``
+    Names of further constructor arguments that are channel counts and are width-scaled like a
+    block's output channels (``make_divisible(min(c, max_channels) * width, 8)``) when the YAML
+    row gives them, e.g. the prototype channels ``npr`` of ``Segment`` (yolov8n: 256 → 64). A
+    default the row leaves out is used as is.
+
 ``check``
     Optional ``check(arguments) -> str | None``, called with the bound constructor arguments
     (name → value) before the module is built: it returns what is wrong (one clause naming the
@@ -76,6 +82,7 @@ class ModuleSpec:
     context: Mapping[str, Any] = field(default_factory=dict)
     context_kwargs: tuple[str, ...] = ()
     aliases: tuple[str, ...] = ()
+    scaled_args: tuple[str, ...] = ()
     check: Callable[[Mapping[str, Any]], str | None] | None = None
 
     @property
@@ -103,6 +110,7 @@ def register(
     scale_kwargs: Mapping[str, Mapping[str, Any]] | None = None,
     context: Mapping[str, Any] | None = None,
     context_kwargs: Iterable[str] = (),
+    scaled_args: Iterable[str] = (),
     check: Callable[[Mapping[str, Any]], str | None] | None = None,
 ) -> Callable[[type[nn.Module]], type[nn.Module]]:
     """Class decorator that makes a module available to model YAMLs.
@@ -115,18 +123,25 @@ def register(
         scale_kwargs: ``{"m": {"c3k": True}, "l": {...}}``: keyword arguments forced per scale.
         context: Facts this module contributes to modules built after it.
         context_kwargs: Keyword arguments this module accepts from the build context.
+        scaled_args: Constructor arguments width-scaled like output channels (module doc).
         check: Validates the bound constructor arguments before building (module docstring).
 
     Returns:
         The decorator; it returns the class unchanged.
 
     Raises:
-        ValueError: On an unknown role or a name/alias that is already registered.
+        ValueError: On an unknown role, a name/alias that is already registered or a
+            ``scaled_args`` name the constructor does not take.
     """
     if role not in ROLES:
         raise ValueError(f"register: role must be one of {ROLES}, got {role!r}")
+    scaled_args = tuple(scaled_args)
 
     def decorator(cls: type[nn.Module]) -> type[nn.Module]:
+        params = inspect.signature(cls.__init__).parameters
+        unknown = [a for a in scaled_args if a not in params]
+        if unknown:
+            raise ValueError(f"register: {cls.__qualname__} has no argument(s) {unknown} to scale")
         spec = ModuleSpec(
             name=name or cls.__name__,
             cls=cls,
@@ -136,6 +151,7 @@ def register(
             context=dict(context or {}),
             context_kwargs=tuple(context_kwargs),
             aliases=tuple(aliases),
+            scaled_args=scaled_args,
             check=check,
         )
         for key in (spec.name, *spec.aliases):

@@ -48,6 +48,8 @@ class Example:
         scale: Output spatial size over input spatial size.
         eval_shape: Heads only: ``(batch, cells) → expected eval output shape``.
         raw_per_cell: Heads only: numbers per cell in each raw (training) level map.
+        masks: Mask heads only: ``(K, nm)``, the coefficients per anchor and the prototypes
+            (their outputs are tuples ``(main, coeffs [B, K, A], protos [B, nm, 2H_0, 2W_0])``).
     """
 
     args: tuple = ()
@@ -57,6 +59,7 @@ class Example:
     scale: float = 1.0
     eval_shape: Callable[[int, int], tuple[int, ...]] | None = None
     raw_per_cell: int | None = None
+    masks: tuple[int, int] | None = None
 
 
 EXAMPLES: dict[str, tuple[Example, ...]] = {
@@ -103,7 +106,24 @@ EXAMPLES: dict[str, tuple[Example, ...]] = {
         Example(channels=16, out_channels=32),
     ),
     "Identity": (Example(),),
+    "Proto": (Example((16,), out_channels=8, scale=2.0),),
     "SE": (Example((8,)),),
+    "Segment": (
+        Example(
+            (3, 8, 16),
+            channels=(16, 24, 32),
+            eval_shape=lambda b, a: (b, 4 + 3, a),
+            raw_per_cell=67,
+            masks=(8, 8),
+        ),
+        Example(
+            (2, 4, 8, True, 16, "dwconv"),
+            channels=(16, 24, 32),
+            eval_shape=lambda b, a: (b, 4 + 2, a),
+            raw_per_cell=66,
+            masks=(8, 4),
+        ),
+    ),
     "SPPF": (Example((5,), out_channels=48),),
     "Upsample": (Example((None, 2, "nearest"), scale=2.0),),
 }
@@ -142,6 +162,19 @@ def call(spec: registry.ModuleSpec, module: nn.Module, inputs: list) -> Any:
     return module(inputs) if spec.role in ("concat", "head") else module(inputs[0])
 
 
+def split_mask_outputs(ex: Example, out: Any, inputs: list) -> tuple[Any, list[torch.Tensor]]:
+    """A mask head's ``(main, coeffs, protos)`` → ``main`` and the checked mask tensors."""
+    if ex.masks is None:
+        return out, []
+    assert isinstance(out, tuple) and len(out) == 3, "mask heads return (main, coeffs, protos)"
+    main, coeffs, protos = out
+    b, _, h, w = inputs[0].shape
+    k, nm = ex.masks
+    assert tuple(coeffs.shape) == (b, k, sum(x.shape[2] * x.shape[3] for x in inputs))
+    assert tuple(protos.shape) == (b, nm, 2 * h, 2 * w)
+    return main, [coeffs, protos]
+
+
 def expected_shape(spec: registry.ModuleSpec, ex: Example, inputs: list) -> tuple[int, ...]:
     b, c, h, w = inputs[0].shape
     if spec.role == "head":
@@ -171,10 +204,10 @@ def test_output_shape(spec: registry.ModuleSpec, example: Example) -> None:
     for size in (SIZE_A, SIZE_B):
         inputs = make_inputs(spec, example, size)
         with torch.no_grad():
-            out = call(spec, module, inputs)
+            out, extra = split_mask_outputs(example, call(spec, module, inputs), inputs)
         assert isinstance(out, torch.Tensor), f"{spec.name}: eval forward must return one tensor"
         assert tuple(out.shape) == expected_shape(spec, example, inputs)
-        assert torch.isfinite(out).all()
+        assert all(torch.isfinite(t).all() for t in (out, *extra))
 
 
 @pytest.mark.parametrize(("spec", "example"), CASES)
@@ -182,13 +215,14 @@ def test_every_parameter_gets_a_gradient(spec: registry.ModuleSpec, example: Exa
     torch.manual_seed(0)
     module = build(spec, example).train()
     inputs = [x.requires_grad_() for x in make_inputs(spec, example, SIZE_B)]
-    out = call(spec, module, inputs)
+    out, extra = split_mask_outputs(example, call(spec, module, inputs), inputs)
     outs = out if isinstance(out, list | tuple) else [out]
     if spec.role == "head":
         assert len(outs) == len(inputs), "training forward returns one raw map per level"
         for raw, x in zip(outs, inputs):
             b, _, h, w = x.shape
             assert raw.shape[0] == b and raw.numel() == b * h * w * example.raw_per_cell
+    outs = [*outs, *extra]
     # Random weights: a plain sum would give zero gradients to every conv feeding a BatchNorm.
     loss = sum((o * torch.randn_like(o)).sum() for o in outs)
     loss.backward()
@@ -206,7 +240,7 @@ class _ListInput(nn.Module):
         super().__init__()
         self.module = module
 
-    def forward(self, *xs: torch.Tensor) -> torch.Tensor:
+    def forward(self, *xs: torch.Tensor) -> Any:
         return self.module(list(xs))
 
 
@@ -220,22 +254,26 @@ def test_onnx_export_matches_torch(spec: registry.ModuleSpec, example: Example, 
     wrapped = _ListInput(module).eval() if spec.role in ("concat", "head") else module
     export_inputs = make_inputs(spec, example, SIZE_A)
     names = [f"in{i}" for i in range(len(export_inputs))]
+    outputs = ["out", "coeffs", "protos"] if example.masks else ["out"]
     path = tmp_path / f"{spec.name}.onnx"
     torch.onnx.export(
         wrapped,
         tuple(export_inputs),
         str(path),
         input_names=names,
-        output_names=["out"],
+        output_names=outputs,
         opset_version=17,
         dynamo=False,
         dynamic_axes={n: {0: "batch", 2: f"h{i}", 3: f"w{i}"} for i, n in enumerate(names)},
     )
     run_inputs = make_inputs(spec, example, SIZE_B)
     session = ort.InferenceSession(str(path), providers=["CPUExecutionProvider"])
-    (got,) = session.run(None, {n: x.numpy() for n, x in zip(names, run_inputs)})
+    got = session.run(None, {n: x.numpy() for n, x in zip(names, run_inputs)})
     with torch.no_grad():
-        want = call(spec, module, run_inputs).numpy()
-    assert got.shape == want.shape
-    # Decoded head boxes are in pixels (up to ~100): a relative term keeps float32 rounding out.
-    np.testing.assert_allclose(got, want, rtol=1e-4, atol=1e-4)
+        want = call(spec, module, run_inputs)
+    want = list(want) if example.masks else [want]
+    assert len(got) == len(want)
+    for g, t in zip(got, want):
+        assert g.shape == tuple(t.shape)
+        # Decoded head boxes are in pixels (up to ~100): a relative term keeps float32 rounding out.
+        np.testing.assert_allclose(g, t.numpy(), rtol=1e-4, atol=1e-4)

@@ -18,20 +18,33 @@ MD_COLUMNS = (
     ("NMS (ms)", "post_ms"), ("Total (ms)", "total_ms"), ("FPS", "fps"),
     ("FPS (inference)", "fps_infer"),
 )  # fmt: skip
+#: Shown after "NMS (ms)" when any row is a mask model.
+MASK_COLUMNS = (("Masks (ms)", "mask_ms"), ("Instances", "masks"))
+
+
+def _columns(rows: list[BenchResult]) -> tuple[tuple[str, str], ...]:
+    if not any(r.mask_count for r in rows):
+        return MD_COLUMNS
+    at = [key for _, key in MD_COLUMNS].index("post_ms") + 1
+    return MD_COLUMNS[:at] + MASK_COLUMNS + MD_COLUMNS[at:]
 
 
 def to_markdown(rows: list[BenchResult], source_hw: tuple[int, int] = (720, 1280)) -> str:
-    """A Markdown table plus the conventions it uses."""
+    """A Markdown table plus the conventions it uses (mask columns only with a mask model)."""
+    columns = _columns(rows)
     lines = [
-        "| " + " | ".join(title for title, _ in MD_COLUMNS) + " |",
-        "|" + "---|" * len(MD_COLUMNS),
+        "| " + " | ".join(title for title, _ in columns) + " |",
+        "|" + "---|" * len(columns),
     ]
     for row in rows:
         values = asdict(row)
-        cells = [
-            f"{values[key]:,}" if key == "params" else str(values[key]) for _, key in MD_COLUMNS
-        ]
+        cells = [f"{values[key]:,}" if key == "params" else str(values[key]) for _, key in columns]
         lines.append("| " + " | ".join(cells) + " |")
+    masks = ""
+    if columns is not MD_COLUMNS:
+        masks = (" Masks = assembly of the kept detections' masks at the frame's size "
+                 "(coefficients @ prototypes, crop, threshold; visible and amodal), Instances = "
+                 "detections per image it assembled; included in Total.")  # fmt: skip
     if rows:
         r = rows[0]
         lines += [
@@ -40,7 +53,7 @@ def to_markdown(rows: list[BenchResult], source_hw: tuple[int, int] = (720, 1280
             f"+ normalise of a {source_hw[1]}×{source_hw[0]} frame; inference median and p90 over "
             f"{r.runs} runs after warm-up; NMS = non_max_suppression + scale_boxes. FPS = 1000 / "
             f"total. GFLOPs: {FLOPS_CONVENTION}, unfused. Weights: fp16 state dict as saved "
-            "(MB = 10^6 bytes).",
+            f"(MB = 10^6 bytes).{masks}",
         ]
     return "\n".join(lines) + "\n"
 

@@ -5,7 +5,10 @@ reports parameters, GFLOPs (:data:`fruitnet.models.complexity.FLOPS_CONVENTION`,
 ``imgsz``), the size of the fp16 state dict as ``torch.save`` writes it (MB = 10^6 bytes), and per
 image: pre-process (the predictor's letterbox + normalise of a real-size ``source_hw`` image,
 default 1280×720), inference (median and p90 over ``runs`` timed runs after ``warmup``), post
-(NMS at ``conf``/``iou`` + ``scale_boxes``) and the resulting FPS. Torch runs the fused model in
+(NMS at ``conf``/``iou`` + ``scale_boxes``), for a mask model (``head.mask_count`` > 0) the mask
+assembly on its own (:meth:`~fruitnet.inference.predictor.Predictor.assemble_masks` of the kept
+detections at the source frame's size; ``masks`` says how many instances, visible and amodal
+masks counted once per instance) and the resulting FPS. Torch runs the fused model in
 eval mode under ``no_grad``; ONNX Runtime a static-shape export with full graph optimisation; both
 with the same ``threads``.
 """
@@ -40,7 +43,8 @@ RUNTIMES = ("torch", "onnx")
 
 @dataclass
 class BenchResult:
-    """One (model, runtime) row. Times are milliseconds per image."""
+    """One (model, runtime) row. Times are milliseconds per image; ``mask_count`` is the head's
+    masks per instance (0: a box model, whose ``mask_ms`` and ``masks`` stay 0)."""
 
     model: str
     runtime: str
@@ -58,10 +62,14 @@ class BenchResult:
     fps: float
     fps_infer: float
     runs: int
+    mask_count: int = 0
+    mask_ms: float = 0.0
+    masks: float = 0.0
 
 
 def _pre_post(predictor, model_fn, image: np.ndarray, batch: int, runs: int):
-    """(pre ms, network input, post ms) per image for one predictor-like object."""
+    """(pre ms, network input, post ms, mask ms, instances) per image for one predictor-like
+    object (mask ms and instances 0 for a box model)."""
     rgb = predictor._to_rgb(image, True)  # BGR → RGB, as predict() does
     pre = timed(
         lambda: predictor.preprocess([predictor._to_rgb(image, True)]), max(runs // 2, 5), 2
@@ -75,17 +83,29 @@ def _pre_post(predictor, model_fn, image: np.ndarray, batch: int, runs: int):
             scale_boxes(det[:, :4], rgb.shape[:2], ratio_pad=rp)
 
     post_ms = timed(post, max(runs // 2, 5), 2) / batch
-    return float(np.median(pre)), x, float(np.median(post_ms))
+    mask_ms, instances = 0.0, 0.0
+    if predictor.mask_count:
+        dets, protos = predictor.postprocess(pred), predictor.protos(pred)
+
+        def assemble() -> None:
+            for b, (det, rp) in enumerate(zip(dets, ratio_pads)):
+                predictor.assemble_masks(det.cpu(), protos[b].cpu(), rgb.shape[:2], rp)
+
+        mask_ms = float(np.median(timed(assemble, max(runs // 2, 5), 2) / batch))
+        instances = sum(len(d) for d in dets) / batch
+    return float(np.median(pre)), x, float(np.median(post_ms)), mask_ms, instances
 
 
-def _row(name, runtime, imgsz, batch, threads, info, pre, infer, post, runs) -> BenchResult:
+def _row(name, runtime, imgsz, batch, threads, info, pre, infer, post, runs,
+         mask=(0, 0.0, 0.0)) -> BenchResult:  # fmt: skip
     med = float(np.median(infer))
-    total = pre + med + post
+    total = pre + med + post + mask[1]
     return BenchResult(
         name, runtime, imgsz, batch, threads, int(info["params"]), round(info["gflops"], 2),
         round(info["weight_mb"], 2), round(pre, 2), round(med, 2),
         round(float(np.percentile(infer, 90)), 2), round(post, 2), round(total, 2),
-        round(1000 / total, 1), round(1000 / med, 1), runs,
+        round(1000 / total, 1), round(1000 / med, 1), runs, mask[0], round(mask[1], 2),
+        round(mask[2], 1),
     )  # fmt: skip
 
 
@@ -175,13 +195,15 @@ def benchmark_models(
                     path = export_onnx(copy.deepcopy(model), Path(tmp) / f"m{i}.onnx",
                                        imgsz=imgsz, batch=batch)  # fmt: skip
                     runner = OnnxDetector(path, conf=conf, iou=iou, threads=threads)
-                pre, x, post = _pre_post(runner, runner.model, image, batch, runs)
-                fns[label], pre_post[label] = functools.partial(runner.model, x), (pre, post)
+                pre, x, post, mask_ms, n = _pre_post(runner, runner.model, image, batch, runs)
+                fns[label] = functools.partial(runner.model, x)
+                pre_post[label] = (pre, post, (runner.mask_count, mask_ms, n))
             samples = time_side_by_side(fns, runs, warmup)
             for label in models:
-                pre, post = pre_post[label]
+                pre, post, mask = pre_post[label]
                 rows[label, runtime] = _row(label, runtime, imgsz, batch, threads, infos[label],
-                                            pre, samples[label] / batch, post, runs)  # fmt: skip
+                                            pre, samples[label] / batch, post, runs,
+                                            mask)  # fmt: skip
     return [rows[label, runtime] for label in models for runtime in runtimes]
 
 

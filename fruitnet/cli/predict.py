@@ -1,6 +1,9 @@
 """Detect objects in an image, a folder of images or a video with a trained checkpoint.
 
-Writes annotated images (or an annotated .mp4 for a video) and predictions.json to --out.
+Writes annotated images (or an annotated .mp4 for a video) and predictions.json to --out. For a
+segmentation checkpoint (a Segment head) the images show each instance's mask (filled, class
+colour; an amodal head's whole-object outline dashed) and each record in predictions.json carries
+"mask" (and "amodal_mask") as COCO RLE {"size": [h, w], "counts": str} at the image's size.
 An unreadable image in a folder is skipped (a warning line names it; predictions.json lists it
 under "skipped"). Exits 2 with a one-line error for a bad checkpoint or threshold, a missing
 source, or when no image of the source can be read.

@@ -2,13 +2,15 @@
 
 ``--weights`` mode: a per-class table of P, R, mAP50 and mAP50-95 (COCO-exact, with the
 Ultralytics-style numbers alongside). ``--coco-gt/--coco-dt`` mode: the 12 COCO stats, equal to
-pycocotools'. Exits 2 with a one-line error on a missing or malformed file, a checkpoint whose
-class count differs from the data YAML's, ``--conf``/``--iou`` outside [0, 1] or an ``--imgsz``
-outside [1, 8192] (one that is not a multiple of the model stride is rounded up, with a notice).
+pycocotools', of boxes (``--iou-type bbox``) or masks (``segm``: GT ``segmentation`` polygons or
+RLE, results with RLE ``segmentation``). Exits 2 with a one-line error on a missing or malformed
+file, a checkpoint whose class count differs from the data YAML's, ``--conf``/``--iou`` outside
+[0, 1] or an ``--imgsz`` outside [1, 8192] (one that is not a multiple of the model stride is
+rounded up, with a notice).
 
 Examples:
     fruitnet val --weights runs/train/exp/weights/best.pt [--data data.yaml] [--imgsz 320]
-    fruitnet val --coco-gt instances_val.json --coco-dt results.json [--json]
+    fruitnet val --coco-gt instances_val.json --coco-dt results.json [--iou-type segm] [--json]
 """
 
 from __future__ import annotations
@@ -23,6 +25,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     coco.add_argument("--coco-gt", metavar="GT.json", help="COCO instances ground truth")
     coco.add_argument("--coco-dt", metavar="DT.json", help="COCO results list of detections")
     coco.add_argument("--max-dets", type=int, default=100, help="detections per image and class")
+    coco.add_argument(
+        "--iou-type", default="bbox", choices=("bbox", "segm"), help="box or mask IoU (COCO segm)"
+    )
     model = p.add_argument_group("checkpoint mode")
     model.add_argument("--weights", metavar="W.pt", help="fruitnet checkpoint to validate")
     model.add_argument("--data", help="data YAML (default: the checkpoint's, else the synthetic)")
@@ -76,7 +81,9 @@ def _run_coco(args: argparse.Namespace) -> int:
     from fruitnet.evaluation.coco_eval import evaluate_coco
     from fruitnet.evaluation.report import format_coco_summary
 
-    metrics = evaluate_coco(args.coco_gt, args.coco_dt, max_dets=args.max_dets)
-    metrics["max_dets"] = args.max_dets
+    metrics = evaluate_coco(
+        args.coco_gt, args.coco_dt, iou_type=args.iou_type, max_dets=args.max_dets
+    )
+    metrics.update(max_dets=args.max_dets, iou_type=args.iou_type)
     print(json.dumps(metrics, indent=2) if args.json else format_coco_summary(metrics))
     return 0

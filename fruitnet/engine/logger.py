@@ -24,11 +24,21 @@ METRIC_COLUMNS = {
     "ul_mAP50-95": "ul_map50_95",
     "fitness": "fitness",
 }
+#: The mask columns a mask model's results.csv adds before ``fitness`` (COCO ``segm``, exact).
+MASK_COLUMNS = {"mask_mAP50": "mask_map50", "mask_mAP50-95": "mask_map50_95"}
 
 
-def csv_columns(loss_names: Sequence[str]) -> list[str]:
-    """``epoch, train/<loss>..., lr, precision, recall, mAP50, mAP50-95, ul_..., fitness, time``."""
-    return ["epoch", *(f"train/{n}" for n in loss_names), "lr", *METRIC_COLUMNS, "time"]
+def csv_columns(loss_names: Sequence[str], masks: bool = False) -> list[str]:
+    """``epoch, train/<loss>..., lr, precision, recall, mAP50, mAP50-95, ul_..., [mask_mAP50,
+    mask_mAP50-95,] fitness, time``."""
+    metrics = [c for c in METRIC_COLUMNS if c != "fitness"]
+    extra = list(MASK_COLUMNS) if masks else []
+    return ["epoch", *(f"train/{n}" for n in loss_names), "lr", *metrics, *extra, "fitness", "time"]
+
+
+def metric_columns(masks: bool = False) -> dict[str, str]:
+    """results.csv metric column → key of the validator's metrics dict."""
+    return {**METRIC_COLUMNS, **(MASK_COLUMNS if masks else {})}
 
 
 class ResultsCSV:
@@ -37,9 +47,11 @@ class ResultsCSV:
     A failed write leaves the file as it was and raises an ``OSError`` naming it.
     """
 
-    def __init__(self, path: str | Path, loss_names: Sequence[str], keep_until: int = -1):
+    def __init__(
+        self, path: str | Path, loss_names: Sequence[str], keep_until: int = -1, masks: bool = False
+    ):
         self.path = Path(path)
-        self.columns = csv_columns(loss_names)
+        self.columns = csv_columns(loss_names, masks)
         rows = self.read(self.path) if keep_until >= 0 and self.path.is_file() else []
         rows = [r for r in rows if int(float(r["epoch"])) <= keep_until]
         text = io.StringIO(newline="")
@@ -97,5 +109,7 @@ def describe(epoch: int, epochs: int, loss_names: Sequence[str], mean_losses, n_
 
 def metrics_line(metrics: Mapping[str, float]) -> str:
     """One summary line of validation metrics."""
-    keys = (("P", "ul_precision"), ("R", "ul_recall"), ("mAP50", "map50"), ("mAP50-95", "map50_95"))
+    keys = [("P", "ul_precision"), ("R", "ul_recall"), ("mAP50", "map50"), ("mAP50-95", "map50_95")]
+    if "mask_map50" in metrics:
+        keys += [("mask mAP50", "mask_map50"), ("mask mAP50-95", "mask_map50_95")]
     return "  ".join(f"{label} {float(metrics.get(k, 0.0)):.4f}" for label, k in keys)

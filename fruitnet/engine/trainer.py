@@ -42,7 +42,7 @@ from fruitnet.engine import distributed as dist
 from fruitnet.engine.ema import ModelEMA, unwrap
 from fruitnet.engine.experiment import load_experiment
 from fruitnet.engine.final_plots import final_plots
-from fruitnet.engine.logger import METRIC_COLUMNS, ResultsCSV, describe, metrics_line, progress
+from fruitnet.engine.logger import ResultsCSV, describe, metric_columns, metrics_line, progress
 from fruitnet.engine.optim import Schedule, accumulation, build_optimizer
 from fruitnet.engine.trainer_state import (
     auto_workers,
@@ -133,12 +133,17 @@ class Trainer:
         fmt = torch.channels_last if self.channels_last else torch.contiguous_format
         model = model.to(self.device, memory_format=fmt)
         self.model_yaml = model.config()
-        self.criterion = model.head.build_loss({**self.hyp["loss"], "imgsz": self.imgsz})
-        self.criterion = self.criterion.to(self.device)
-        self.loss_names = tuple(model.head.loss_names)
+        overlap = bool(self.hyp["overlap_mask"])
+        self.criterion = model.head.build_loss(
+            {**self.hyp["loss"], "imgsz": self.imgsz, "overlap_mask": overlap}
+        ).to(self.device)
+        self.loss_names = tuple(getattr(self.criterion, "loss_names", model.head.loss_names))
+        self.mask_count = int(model.head.mask_count)
         self.train_set = build_dataset(
-            data, "train", self.imgsz, augment=cfg["augment"], training=True, stride=stride
-        )
+            data, "train", self.imgsz, augment=cfg["augment"], training=True, stride=stride,
+            use_masks=self.mask_count > 0, use_amodal=self.mask_count > 1,
+            overlap_mask=overlap, mask_ratio=int(self.hyp["mask_ratio"]),
+        )  # fmt: skip
         batch, seed = int(self.hyp["batch"]), int(self.hyp["seed"])
         self.train_loader = build_dataloader(
             self.train_set, batch, workers, True, seed, self.dist.rank, self.dist.world_size
@@ -196,7 +201,9 @@ class Trainer:
             OSError: A folder or file that cannot be written (the message names it).
         """
         prepare_run_dir(self.run_dir, self.cfg)
-        self.csv = ResultsCSV(self.run_dir / "results.csv", self.loss_names, self.start_epoch)
+        self.csv = ResultsCSV(
+            self.run_dir / "results.csv", self.loss_names, self.start_epoch, self.mask_count > 0
+        )
         print(f"{self.banner} -> {self.run_dir}", flush=True)
 
     # ------------------------------------------------------------------ state
@@ -261,7 +268,7 @@ class Trainer:
             x = to_model_input(batch["img"], self.device, self.channels_last)
             targets = batch["targets"].to(self.device)
             with torch.autocast(self.device.type, enabled=self.amp):
-                loss, items = self.criterion(self.model(x), targets)
+                loss, items = self.criterion(self.model(x), targets, **self._mask_targets(batch))
             items = items.detach().float().cpu().numpy()
             if not (math.isfinite(float(loss.detach())) and np.isfinite(items).all()):
                 parts = ", ".join(f"{n}={v:.4g}" for n, v in zip(self.loss_names, items))
@@ -282,6 +289,16 @@ class Trainer:
                     refresh=False,
                 )  # noqa: E501
         return sums / max(nb, 1), n_images
+
+    def _mask_targets(self, batch: dict[str, Any]) -> dict[str, torch.Tensor | None]:
+        """The mask keyword arguments of a mask head's criterion (none for a box head)."""
+        if not self.mask_count:
+            return {}
+        amodal = batch.get("amodal_masks")
+        return {
+            "masks": batch["masks"].to(self.device),
+            "amodal_masks": None if amodal is None else amodal.to(self.device),
+        }
 
     def optimizer_step(self) -> None:
         """Unscale, clip to ``clip_grad``, step, zero the gradients, update the EMA."""
@@ -374,7 +391,8 @@ class Trainer:
         """Append the epoch's results.csv row; returns the file size before it."""
         row: dict[str, Any] = {"epoch": epoch + 1, "lr": float(lr), "time": round(seconds, 1)}
         row.update({f"train/{n}": float(v) for n, v in zip(self.loss_names, losses)})
-        row.update({c: float(metrics[k]) for c, k in METRIC_COLUMNS.items() if k in metrics})
+        columns = metric_columns(self.mask_count > 0)
+        row.update({c: float(metrics[k]) for c, k in columns.items() if k in metrics})
         return self.csv.append(row)
 
 

@@ -1,4 +1,4 @@
-"""COCO bbox mAP, vectorised, agreeing with pycocotools' ``COCOeval`` to float precision.
+"""COCO bbox and segm mAP, vectorised, agreeing with pycocotools' ``COCOeval`` to float precision.
 
 Semantics of pycocotools' ``cocoeval.py`` (``COCOeval.evaluate`` and ``accumulate``): images and
 categories are those of the GT; per image and category the detections are sorted by score (stable)
@@ -10,7 +10,9 @@ it; precision is made monotone and sampled at 101 recall points (``searchsorted(
 pycocotools 2.0 does); AP is the mean over classes with GT. Here all (detection, GT) IoUs of a group
 are computed at once, pairs below IoU 0.5 dropped, and the greedy matching loops over detection
 *rank* only (≤ ``max_dets`` steps), each step vectorised over groups, area ranges and IoU
-thresholds.
+thresholds. For ``segm`` the IoUs are pycocotools' mask IoUs of the RLEs (C, one call per group
+with detections and GT, see :mod:`fruitnet.evaluation.mask_iou`) and everything else is shared;
+reading the inputs is :mod:`fruitnet.evaluation.coco_inputs`.
 
 Where pycocotools has no answer, or an accident: a detection on an image absent from the GT raises
 ``ValueError`` (pycocotools asserts); a NaN or infinite ``bbox``, ``score`` or ``area`` raises
@@ -25,16 +27,19 @@ detection list gives zeros (pycocotools fails on it).
 
 from __future__ import annotations
 
-import json
 import os
-import warnings
-from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 
+from fruitnet.evaluation.coco_inputs import CocoArrays, coco_to_arrays
+from fruitnet.evaluation.mask_iou import group_pair_iou
 from fruitnet.evaluation.matching import candidate_rows, key_pairs
 
+__all__ = [
+    "AREA_RANGES", "IOU_THRESHOLDS", "RECALL_THRESHOLDS", "STAT_NAMES", "CocoArrays",
+    "coco_to_arrays", "evaluate_arrays", "evaluate_coco",
+]  # fmt: skip
 IOU_THRESHOLDS = np.linspace(0.5, 0.95, 10)
 RECALL_THRESHOLDS = np.linspace(0.0, 1.0, 101)
 AREA_RANGES = np.array([[0, 1e5**2], [0, 32**2], [32**2, 96**2], [96**2, 1e5**2]], dtype=np.float64)
@@ -42,194 +47,7 @@ STAT_NAMES = (
     "map50_95", "map50", "map75", "map_small", "map_medium", "map_large",
     "ar1", "ar10", "ar100", "ar_small", "ar_medium", "ar_large",
 )  # fmt: skip
-_DT_KEYS = ("image_id", "category_id", "bbox", "score")
-_GT_LISTS = ("images", "categories")
-
-
-@dataclass
-class CocoArrays:
-    """A detection benchmark as flat arrays: the input of :func:`evaluate_arrays`.
-
-    GT and detection arrays index images by ``0..n_images-1`` and categories by their position in
-    ``cat_ids``; boxes are float64 ``[N, 4]`` ``x, y, w, h``.
-
-    Attributes:
-        n_images: Number of evaluated images.
-        cat_ids: ``[K]`` category ids, ascending (``cat_names``: their names).
-        gt_image, gt_cat, gt_box: Image index, category index and box of each GT.
-        gt_area, gt_crowd, gt_id: COCO ``area`` (decides the area range), ``iscrowd`` and
-            annotation id (only id 0 matters, see the module docstring) of each GT.
-        dt_image, dt_cat, dt_box, dt_score: Image index, category index, box and float64
-            confidence of each detection.
-    """
-
-    n_images: int
-    cat_ids: np.ndarray
-    cat_names: list[str]
-    gt_image: np.ndarray
-    gt_cat: np.ndarray
-    gt_box: np.ndarray
-    gt_area: np.ndarray
-    gt_crowd: np.ndarray
-    gt_id: np.ndarray
-    dt_image: np.ndarray
-    dt_cat: np.ndarray
-    dt_box: np.ndarray
-    dt_score: np.ndarray
-
-
-def _load_json(src: Any, what: str) -> Any:
-    if isinstance(src, (str, os.PathLike)):
-        try:
-            with open(src, encoding="utf-8") as f:
-                return json.load(f)
-        except FileNotFoundError:
-            raise FileNotFoundError(f"{what} file not found: {os.fspath(src)}") from None
-        except json.JSONDecodeError as e:
-            raise ValueError(f"{what} file {os.fspath(src)} is not valid JSON: {e}") from None
-    return src
-
-
-def _bad_item(items: list, keys: tuple[str, ...], what: str) -> ValueError:
-    """The error for the first entry of ``items`` lacking a key or holding a malformed value."""
-    for i, item in enumerate(items):
-        if not isinstance(item, dict):
-            return ValueError(f"{what}[{i}] is a {type(item).__name__}, expected a dict")
-        missing = [k for k in keys if k not in item]
-        if missing:
-            return ValueError(f"{what}[{i}] is missing key {missing[0]!r} (need {', '.join(keys)})")
-        box = item["bbox"]
-        if not isinstance(box, (list, tuple)) or len(box) != 4 or not all(map(_is_number, box)):
-            return ValueError(f"{what}[{i}] has bbox {box!r}; expected 4 numbers [x, y, w, h]")
-        bad = [k for k in keys if k != "bbox" and not _is_number(item[k])]
-        if bad and (bad[0] == "score" or not isinstance(item[bad[0]], str)):
-            return ValueError(f"{what}[{i}] has {bad[0]} {item[bad[0]]!r}; expected a number")
-    return ValueError(f"{what}: malformed entries")
-
-
-def _is_number(v: Any) -> bool:
-    return isinstance(v, (int, float, np.integer, np.floating)) and not isinstance(v, bool)
-
-
-def _table(items: list, keys: tuple[str, ...], what: str) -> list:
-    """Columns ``keys`` of a list of dicts, ``bbox`` and ``score`` as float64 arrays.
-
-    Raises:
-        ValueError: Naming the first entry that lacks a key or holds a malformed value.
-    """
-    try:
-        cols = [[item[k] for item in items] for k in keys]
-        for i, k in enumerate(keys):
-            if k in ("bbox", "score"):
-                shape = (len(items), 4)[: 2 if k == "bbox" else 1]
-                arr = np.asarray(cols[i]) if items else np.zeros(shape)
-                if arr.dtype.kind not in "iuf" or arr.shape != shape:
-                    raise TypeError(k)
-                cols[i] = arr.astype(np.float64)
-    except (KeyError, TypeError, ValueError):
-        raise _bad_item(items, keys, what) from None
-    for i, k in enumerate(keys):
-        if k in ("bbox", "score"):
-            _check_finite(cols[i], what, k)
-    return cols
-
-
-def _check_finite(values: np.ndarray, what: str, key: str) -> None:
-    """Refuse NaN/inf (pycocotools computes with them and gives numbers that mean nothing)."""
-    finite = np.isfinite(values)
-    bad = ~(finite.all(axis=1) if finite.ndim == 2 else finite)
-    if bad.any():
-        i = int(np.argmax(bad))
-        value = values[i].tolist()
-        raise ValueError(
-            f"{what}[{i}].{key} has a non-finite value ({_show(value)}); pycocotools would "
-            f"silently compute with it"
-            + (f" ({int(bad.sum())} such entries)" if bad.sum() > 1 else "")
-        )
-
-
-def _show(value: Any) -> str:
-    if isinstance(value, list):
-        bad = [v for v in value if not np.isfinite(v)]
-        return ", ".join(map(str, bad))
-    return str(value)
-
-
-def _lookup(values: list, ids: list) -> np.ndarray:
-    """Index of each of ``values`` in ``ids``; -1 where absent."""
-    lut = {v: i for i, v in enumerate(ids)}
-    return np.array([lut.get(v, -1) for v in values], dtype=np.int64).reshape(-1)
-
-
-def coco_to_arrays(gt: dict | str | os.PathLike, dt: list | str | os.PathLike) -> CocoArrays:
-    """Check a COCO ground truth and a list of results, and convert them to :class:`CocoArrays`.
-
-    Args:
-        gt: COCO instances json (path or loaded dict with images, annotations, categories).
-        dt: Result list ``[{"image_id", "category_id", "bbox": [x, y, w, h], "score"}]`` or a path.
-
-    Raises:
-        ValueError: Malformed input (missing key, bbox not 4 numbers, unknown image), named.
-        FileNotFoundError: A path that does not exist.
-    """
-    gt, dt = _load_json(gt, "ground-truth"), _load_json(dt, "detections")
-    if not isinstance(gt, dict) or not all(isinstance(gt.get(k), list) for k in _GT_LISTS):
-        raise ValueError("ground truth must be a COCO dict with 'images' and 'categories' lists")
-    if not isinstance(dt, list):
-        raise ValueError(f"detections must be a list of result dicts, got {type(dt).__name__}")
-    img_ids = sorted(set(_table(gt["images"], ("id",), "images")[0]))
-    _table(gt["categories"], ("id",), "categories")
-    cats = sorted({c["id"]: str(c.get("name", c["id"])) for c in gt["categories"]}.items())
-    cat_ids = [c for c, _ in cats]
-    anns, a_keys = gt.get("annotations", []), ("image_id", "category_id", "bbox")
-    g_img, g_cat, g_box = _table(anns, a_keys, "annotations")
-    try:
-        g_area = np.array(
-            [a.get("area", w * h) for a, (_, _, w, h) in zip(anns, g_box.tolist())], float
-        ).reshape(len(anns))
-    except (TypeError, ValueError):
-        bad = next(i for i, a in enumerate(anns) if not _is_number(a.get("area", 0)))
-        raise ValueError(
-            f"annotations[{bad}] has area {anns[bad]['area']!r}; expected a number"
-        ) from None
-    _check_finite(g_area, "annotations", "area")
-    gt_cols = {
-        "gt_box": g_box,
-        "gt_area": g_area,
-        "gt_crowd": np.array([bool(a.get("iscrowd", 0)) for a in anns], dtype=bool),
-        "gt_id": np.array([a.get("id", i + 1) for i, a in enumerate(anns)]),
-        "gt_image": _lookup(g_img, img_ids),
-        "gt_cat": _lookup(g_cat, cat_ids),
-    }
-    keep_g = (gt_cols["gt_image"] >= 0) & (gt_cols["gt_cat"] >= 0)
-    d_img, d_cat, d_box, d_score = _table(dt, _DT_KEYS, "detections")
-    try:
-        d_img, d_cat = _lookup(d_img, img_ids), _lookup(d_cat, cat_ids)
-    except TypeError:
-        raise _bad_item(dt, _DT_KEYS, "detections") from None
-    if (d_img < 0).any():
-        i, n = int(np.argmax(d_img < 0)), int((d_img < 0).sum())
-        raise ValueError(
-            f"detections[{i}] has image_id {dt[i]['image_id']!r}, not an image of "
-            f"the ground truth ({n} such detections; pycocotools rejects them too)"
-        )
-    keep_d = d_cat >= 0  # detections of categories outside the GT are dropped, as in pycocotools
-    if not keep_d.all():
-        unknown = sorted({dt[i]["category_id"] for i in np.flatnonzero(~keep_d)}, key=str)
-        shown = ", ".join(map(repr, unknown[:10])) + (", ..." if len(unknown) > 10 else "")
-        warnings.warn(
-            f"{int((~keep_d).sum())} detections have category ids [{shown}] that are not "
-            f"categories of the ground truth; they are not evaluated (as in pycocotools)",
-            stacklevel=3,
-        )
-    dt_cols = {"dt_image": d_img, "dt_cat": d_cat, "dt_box": d_box, "dt_score": d_score}
-    return CocoArrays(
-        n_images=len(img_ids),
-        cat_ids=np.array(cat_ids),
-        cat_names=[n for _, n in cats],
-        **{k: v.reshape(len(keep_g), *v.shape[1:])[keep_g] for k, v in gt_cols.items()},
-        **{k: v[keep_d] for k, v in dt_cols.items()},
-    )
+IOU_TYPES = ("bbox", "segm")
 
 
 def _pair_iou(dbox: np.ndarray, gbox: np.ndarray, crowd: np.ndarray) -> np.ndarray:
@@ -254,9 +72,12 @@ def _match(data: CocoArrays, det: np.ndarray, rank: np.ndarray, gt_ign: np.ndarr
     n_g, n_img = len(data.gt_image), data.n_images
     n_a, n_t = len(AREA_RANGES), len(IOU_THRESHOLDS)
     found = [np.zeros((3, 0), dtype=np.int64)]
-    pair_d, pair_g = key_pairs(data.dt_cat[det] * n_img + data.dt_image[det],
-                               data.gt_cat * n_img + data.gt_image)  # fmt: skip
-    iou = _pair_iou(data.dt_box[det[pair_d]], data.gt_box[pair_g], data.gt_crowd[pair_g])
+    key_d = data.dt_cat * n_img + data.dt_image
+    pair_d, pair_g = key_pairs(key_d[det], data.gt_cat * n_img + data.gt_image)
+    if data.gt_rle is None:
+        iou = _pair_iou(data.dt_box[det[pair_d]], data.gt_box[pair_g], data.gt_crowd[pair_g])
+    else:
+        iou = group_pair_iou(data.dt_rle, data.gt_rle, data.gt_crowd, key_d, det[pair_d], pair_g)
     cand = iou >= min(IOU_THRESHOLDS[0], 1 - 1e-10)  # no other pair can ever match
     pair_d, pair_g, iou = pair_d[cand], pair_g[cand], iou[cand]
     if not len(pair_d):
@@ -315,7 +136,8 @@ def _accumulate(
     eff = data.gt_id[m_gt] != 0  # pycocotools reads a match to GT id 0 as no match
     tp_flag = np.zeros((n_rows, n_d), dtype=bool)
     tp_flag[row_i[eff & ~to_ign], d_i[eff & ~to_ign]] = True
-    area = data.dt_box[det, 2] * data.dt_box[det, 3]
+    box_area = data.dt_box[:, 2] * data.dt_box[:, 3]
+    area = (box_area if data.dt_area is None else data.dt_area)[det]
     outside = (area < AREA_RANGES[:, :1]) | (area > AREA_RANGES[:, 1:])  # [A, D]
     fp_flag = np.repeat(~outside, n_t, axis=0)
     fp_flag[row_i[eff | to_ign], d_i[eff | to_ign]] = False
@@ -356,7 +178,8 @@ def _mean_valid(s: np.ndarray) -> float:
 
 
 def evaluate_arrays(data: CocoArrays, max_dets: int = 100) -> dict:
-    """COCO bbox evaluation of :class:`CocoArrays` (the engine behind :func:`evaluate_coco`).
+    """COCO evaluation of :class:`CocoArrays` (the engine behind :func:`evaluate_coco`): mask
+    IoU when the arrays carry RLEs (``gt_rle``), else box IoU.
 
     Args:
         data: Ground truth and detections as flat arrays.
@@ -408,8 +231,10 @@ def evaluate_coco(
 
     Args:
         gt: COCO instances json: a path or the loaded dict.
-        dt: Results ``[{"image_id", "category_id", "bbox": [x, y, w, h], "score"}]`` or a path.
-        iou_type: Only ``"bbox"`` is supported.
+        dt: Results ``[{"image_id", "category_id", "bbox": [x, y, w, h], "score"}]`` or a path;
+            for ``"segm"``, each with a ``segmentation`` RLE (``bbox`` optional).
+        iou_type: ``"bbox"`` or ``"segm"`` (masks at the original resolution; GT
+            ``segmentation`` as polygons or RLE; see :mod:`fruitnet.evaluation.coco_inputs`).
         max_dets: Detections kept per image and category (COCO: 100).
 
     Returns:
@@ -434,6 +259,6 @@ def evaluate_coco(
         >>> round(evaluate_coco(gt, dt)["map50_95"], 6)
         1.0
     """
-    if iou_type != "bbox":
-        raise ValueError(f"iou_type {iou_type!r} is not supported; only 'bbox' is")
-    return evaluate_arrays(coco_to_arrays(gt, dt), max_dets=max_dets)
+    if iou_type not in IOU_TYPES:
+        raise ValueError(f"iou_type {iou_type!r} is not supported; use 'bbox' or 'segm'")
+    return evaluate_arrays(coco_to_arrays(gt, dt, iou_type=iou_type), max_dets=max_dets)

@@ -12,6 +12,9 @@
   unclaimed same-class label (first on ties), AP by ``np.interp`` of the precision envelope at 101
   recall points and trapezoid integration, and P, R, F1 at the confidence that maximises the
   smoothed mean F1. Scores are sorted stably (Ultralytics: unstable), so ties are reproducible.
+- Masks (when :meth:`DetectionMetrics.update` is given them): ``mask_map50``, ``mask_map50_95``
+  and per class ``mask_map50``, ``mask_map50_95``, COCO ``segm`` as pycocotools at the masks'
+  (original) resolution, areas from the masks. Only RLEs are kept between updates.
 - A confusion matrix ``[nc + 1, nc + 1]`` indexed ``[predicted, true]``, the last row/column being
   background: class-agnostic greedy matching of detections with conf > 0.25 at IoU > 0.45.
 """
@@ -23,6 +26,7 @@ from typing import Any
 import numpy as np
 
 from fruitnet.evaluation.coco_eval import CocoArrays, evaluate_arrays
+from fruitnet.evaluation.mask_iou import image_rles, rle_areas
 from fruitnet.evaluation.matching import candidate_rows, key_pairs
 
 UL_IOU_THRESHOLDS = np.linspace(0.5, 0.95, 10)
@@ -230,6 +234,9 @@ class DetectionMetrics:
         """Forget every image."""
         self._preds: list[tuple[np.ndarray, np.ndarray, np.ndarray]] = []
         self._gts: list[tuple[np.ndarray, np.ndarray]] = []
+        self._pred_rles: list[dict] = []  # in score order, as the stored predictions
+        self._gt_rles: list[dict] = []
+        self._with_masks: bool | None = None
         self.image_ids: list[Any] = []
         self._seen: set = set()
         nc = len(self.class_ids)
@@ -246,7 +253,7 @@ class DetectionMetrics:
 
     def update(
         self, pred_boxes: Any, pred_scores: Any, pred_classes: Any, gt_boxes: Any,
-        gt_classes: Any, image_id: Any = None,
+        gt_classes: Any, image_id: Any = None, pred_masks: Any = None, gt_masks: Any = None,
     ) -> None:  # fmt: skip
         """Add one image.
 
@@ -257,9 +264,14 @@ class DetectionMetrics:
             gt_boxes: ``[m, 4]`` ``x1, y1, x2, y2``.
             gt_classes: ``[m]`` class ids.
             image_id: Optional id, kept in :attr:`image_ids` (default: running index).
+            pred_masks: ``[n, h, w]`` bool masks of the predictions at the original resolution,
+                or their COCO RLEs; give them (and ``gt_masks``) for every image or for none.
+                ``None`` stands for no masks on an image without predictions.
+            gt_masks: ``[m, h, w]`` bool masks (or RLEs) of the labels, same resolution.
 
         Raises:
-            ValueError: Mismatched lengths, a class not in ``names`` or a repeated ``image_id``.
+            ValueError: Mismatched lengths, a class not in ``names``, a repeated ``image_id``,
+                masks given for some images only or of differing sizes.
         """
         boxes = _as_numpy(pred_boxes, np.float64, (-1, 4))
         scores = _as_numpy(pred_scores, np.float64, (-1,))
@@ -277,14 +289,35 @@ class DetectionMetrics:
         order = np.argsort(-scores, kind="stable")
         boxes, scores, classes = boxes[order], scores[order], self._index(classes[order], "pred")
         g_classes = self._index(g_classes, "gt")
+        rles = self._mask_rles(pred_masks, gt_masks, len(boxes), len(g_boxes))
         confusion_update(
             self.confusion_matrix, boxes, scores, classes, g_boxes, g_classes,
             self.conf_matrix, self.iou_matrix,
         )  # fmt: skip
         self._preds.append((boxes, scores, classes))
         self._gts.append((g_boxes, g_classes))
+        if rles is not None:
+            self._pred_rles.extend(rles[0][i] for i in order)
+            self._gt_rles.extend(rles[1])
         self.image_ids.append(image_id)
         self._seen.add(image_id)
+
+    def _mask_rles(
+        self, pred_masks: Any, gt_masks: Any, n_pred: int, n_gt: int
+    ) -> tuple[list[dict], list[dict]] | None:
+        """One image's mask RLEs, or None when it has none (allowed only without instances, or
+        when no image has masks)."""
+        if pred_masks is None and gt_masks is None:
+            if n_pred or n_gt:
+                if self._with_masks:
+                    raise ValueError("update: no masks given, but earlier images had masks")
+                self._with_masks = False
+            return None
+        if self._with_masks is False:
+            raise ValueError("update: masks given, but earlier images were added without masks")
+        rles = image_rles(pred_masks, gt_masks, n_pred, n_gt)
+        self._with_masks = True
+        return rles
 
     def _stacked(self) -> dict[str, np.ndarray]:
         """All images concatenated: ``x1, y1, x2, y2`` boxes, class indices, image indices."""
@@ -322,6 +355,16 @@ class DetectionMetrics:
             dt_score=st["d_score"],
         )
 
+    def mask_arrays(self) -> CocoArrays | None:
+        """The accumulated images as :class:`CocoArrays` for ``segm`` (RLEs, mask areas), or None
+        when no masks were given."""
+        if not self._with_masks:
+            return None
+        data = self.coco_arrays()
+        data.gt_rle, data.dt_rle = self._gt_rles, self._pred_rles
+        data.gt_area, data.dt_area = rle_areas(self._gt_rles), rle_areas(self._pred_rles)
+        return data
+
     def compute(self) -> dict[str, Any]:
         """COCO and Ultralytics metrics, curves and the confusion matrix of all added images.
 
@@ -331,7 +374,8 @@ class DetectionMetrics:
             labels); ``ul_precision``, ``ul_recall``, ``ul_f1``, ``ul_map50``, ``ul_map50_95`` and
             ``ul_conf`` (the confidence of max mean F1); ``ul_ap [C, T]``, ``curve_classes [C]``,
             ``px``, ``p_curve``, ``r_curve``, ``f1_curve``, ``pr_curve`` for the plots; and
-            ``confusion_matrix`` with ``confusion_names`` (its rows; background last).
+            ``confusion_matrix`` with ``confusion_names`` (its rows; background last). With masks,
+            also ``mask_map50``, ``mask_map50_95`` and the same per class (COCO segm).
         """
         out = evaluate_arrays(self.coco_arrays(), max_dets=self.max_dets)
         st, n_c = self._stacked(), len(self.class_ids)
@@ -356,4 +400,10 @@ class DetectionMetrics:
                 ul_f1=float(ul["f1"][i]), ul_ap50=float(ul["ap"][i, 0]),
                 ul_ap50_95=float(ul["ap"][i].mean()),
             )  # fmt: skip
+        masks = self.mask_arrays()
+        if masks is not None:
+            seg = evaluate_arrays(masks, max_dets=self.max_dets)
+            out.update(mask_map50=seg["map50"], mask_map50_95=seg["map50_95"])
+            for c, row in seg["per_class"].items():
+                out["per_class"][c].update(mask_map50=row["map50"], mask_map50_95=row["map50_95"])
         return out

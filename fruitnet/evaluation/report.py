@@ -52,9 +52,11 @@ def format_metrics_table(metrics: dict[str, Any]) -> str:
 
 
 def format_coco_summary(metrics: dict) -> str:
-    """The 12 COCO stats (pycocotools' summary lines) and a per-class AP table, as text."""
+    """The 12 COCO stats (pycocotools' summary lines) and a per-class AP table, as text; a first
+    line names the IoU type when ``metrics["iou_type"]`` is ``"segm"``."""
     max_dets = metrics.get("max_dets", 100)
-    lines = [
+    lines = ["IoU type: segm (mask IoU)"] if metrics.get("iou_type") == "segm" else []
+    lines += [
         f" {label.replace('maxDets=100', f'maxDets={max_dets}'):<46} = {metrics[key]:.3f}"
         for key, label in COCO_STAT_LABELS
     ]

@@ -28,18 +28,24 @@ from fruitnet.data.config import load_data_config, resolve_data
 from fruitnet.data.dataset import build_dataset
 from fruitnet.data.letterbox import scale_boxes
 from fruitnet.data.loader import build_dataloader, to_model_input
+from fruitnet.data.masks import record_masks
 from fruitnet.device import resolve_device
 from fruitnet.errors import DataConfigError
 from fruitnet.evaluation.metrics import DetectionMetrics
 from fruitnet.models.checkpoint import load_checkpoint, model_from_checkpoint
+from fruitnet.ops.masks import process_masks
 from fruitnet.ops.nms import non_max_suppression
 
 PLOT_IMAGES = 16
 
 
 def fitness(metrics: Mapping[str, float]) -> float:
-    """Model fitness ``0.1·mAP50 + 0.9·mAP50-95`` (YOLOv5's; Ultralytics 8.4 ranks by mAP50-95)."""
-    return 0.1 * float(metrics.get("map50", 0.0)) + 0.9 * float(metrics.get("map50_95", 0.0))
+    """Model fitness ``0.1·mAP50 + 0.9·mAP50-95`` (YOLOv5's; Ultralytics 8.4 ranks by mAP50-95),
+    plus the same of the mask mAPs for a mask model (as Ultralytics' ``SegmentMetrics``)."""
+    box = 0.1 * float(metrics.get("map50", 0.0)) + 0.9 * float(metrics.get("map50_95", 0.0))
+    if "mask_map50" not in metrics:
+        return box
+    return box + 0.1 * float(metrics["mask_map50"]) + 0.9 * float(metrics["mask_map50_95"])
 
 
 def new_metrics(names: Mapping[int, str]) -> DetectionMetrics:
@@ -58,6 +64,20 @@ def gt_in_original_pixels(
     )
     boxes = scale_boxes(xyxy, tuple(ori_shape), ratio_pad=ratio_pad)
     return boxes.numpy().astype(np.float32), rows[:, 1].numpy().astype(np.int64)
+
+
+def gt_masks_of(dataset, index: int, gt_boxes: np.ndarray) -> np.ndarray:
+    """Visible GT masks of dataset image ``index`` at its original size, in target order
+    (boxes filled for a record without polygons)."""
+    rec = dataset.labels[index]
+    masks = record_masks(rec)
+    if masks is not None:
+        return masks
+    h, w = rec.shape
+    out = np.zeros((len(gt_boxes), h, w), bool)
+    for k, (x1, y1, x2, y2) in enumerate(np.round(gt_boxes).astype(int)):
+        out[k, max(y1, 0) : y2, max(x1, 0) : x2] = True
+    return out
 
 
 class Validator:
@@ -117,20 +137,32 @@ class Validator:
             with torch.autocast(self.device.type, enabled=amp):
                 pred = model(x)
             t2 = time.perf_counter()
-            boxes, scores = head.split_decoded(pred.float())
-            dets = non_max_suppression(
-                boxes, scores, self.conf, self.iou, self.max_det, multi_label=True
-            )
+            pred = _float(pred)
+            boxes, scores = head.split_decoded(pred)
+            dets, anchors = non_max_suppression(
+                boxes, scores, self.conf, self.iou, self.max_det, multi_label=True,
+                return_indices=True,
+            )  # fmt: skip
+            masks = head.split_masks(pred) if head.mask_count else None
             times += (t1 - t0, t2 - t1, time.perf_counter() - t2)
             targets = batch["targets"]
             for i, det in enumerate(dets):
-                det = det.cpu()
                 ori, rp = batch["ori_shapes"][i], batch["ratio_pad"][i]
+                extra = {}
+                if masks is not None:
+                    t3 = time.perf_counter()
+                    extra = self._masks(masks, i, anchors[i], det, x.shape[2:], ori, rp)
+                    extra["gt_masks"] = gt_masks_of(
+                        self.dataloader.dataset, batch["indices"][i],
+                        gt_in_original_pixels(targets, i, x.shape[2:], ori, rp)[0],
+                    )  # fmt: skip
+                    times[2] += time.perf_counter() - t3
+                det = det.cpu()
                 boxes = scale_boxes(det[:, :4], tuple(ori), ratio_pad=rp).numpy()
                 gt_boxes, gt_cls = gt_in_original_pixels(targets, i, x.shape[2:], ori, rp)
                 self.metrics.update(
                     boxes, det[:, 4].numpy(), det[:, 5].numpy().astype(np.int64),
-                    gt_boxes, gt_cls, image_id=image_id,
+                    gt_boxes, gt_cls, image_id=image_id, **extra,
                 )  # fmt: skip
                 image_id += 1
             if keep_plot_batch and self.plot_batch is None:
@@ -146,6 +178,23 @@ class Validator:
         out["n_images"] = n_images
         out["speed_ms"] = (times / max(n_images, 1) * 1000).round(2).tolist()
         return out
+
+    @staticmethod
+    def _masks(masks, i: int, anchors, det, input_hw, ori, ratio_pad) -> dict[str, np.ndarray]:
+        """Visible predicted masks of image ``i`` at its original size (``pred_masks``)."""
+        coeffs, protos = masks
+        nm = protos.shape[1]
+        pred = process_masks(
+            protos[i], coeffs[i, anchors, :nm], det[:, :4], tuple(input_hw), tuple(ori), ratio_pad
+        )
+        return {"pred_masks": pred}
+
+
+def _float(pred: Any) -> Any:
+    """Head outputs in float32 (a tensor or a tuple of tensors)."""
+    if isinstance(pred, (tuple, list)):
+        return type(pred)(p.float() for p in pred)
+    return pred.float()
 
 
 def _model_from(model_or_weights: nn.Module | str | Path, device: torch.device):

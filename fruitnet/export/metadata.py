@@ -1,7 +1,9 @@
 """Metadata of exported models: what a runtime needs to use the graph without fruitnet's config.
 
 ``metadata_props`` of an exported ONNX file (all strings; JSON where structured): ``names``,
-``nc``, ``stride``, ``strides``, ``imgsz`` (``[h, w]``), ``task``, ``output_format`` (the graph's
+``nc``, ``stride``, ``strides``, ``imgsz`` (``[h, w]``), ``task`` (``detect``, or ``segment`` for a
+mask head), ``mask_count`` (masks per instance: 0, 1 visible, 2 visible + amodal), ``nm`` (mask
+coefficients per mask; 0 without masks), ``output_format`` (the graph's
 output layout) and ``head_output_format`` (the head's decoded layout, also with in-graph NMS),
 ``nms`` (+ ``conf``, ``iou``, ``max_det``), ``dynamic``, ``batch``, ``half``, ``int8``,
 ``fruitnet_version``, ``source``.
@@ -23,8 +25,11 @@ from fruitnet.errors import ExportError
 def build_metadata(model: nn.Module, imgsz: tuple[int, int], **extra: Any) -> dict[str, str]:
     """The ``metadata_props`` strings written into an exported model."""
     strides = [int(s) for s in model.stride.tolist()]
+    mask_count = int(getattr(model.head, "mask_count", 0))
     meta = {
-        "task": "detect",
+        "task": "segment" if mask_count else "detect",
+        "mask_count": str(mask_count),
+        "nm": str(int(getattr(model.head, "nm", 0)) if mask_count else 0),
         "names": json.dumps({int(k): v for k, v in model.names.items()}),
         "nc": str(len(model.names)),
         "stride": str(max(strides)),
@@ -74,4 +79,6 @@ def parse_metadata(props: dict[str, str], where: str = "model") -> dict[str, Any
     out["names"] = {int(k): str(v) for k, v in out["names"].items()}
     for key in ("nms", "dynamic", "half", "int8"):
         out[key] = bool(out.get(key, False))
+    for key in ("mask_count", "nm"):  # absent in files exported before masks existed
+        out[key] = int(out.get(key, 0))
     return out

@@ -12,6 +12,12 @@ inside the exported graph, for any batch size and input size:
 3. Per image, the ``max_det`` best selections (``TopK``) are gathered into ``[B, max_det, 6]`` =
    ``x1, y1, x2, y2, score, class`` in network-input pixels; unused rows are all zeros.
 
+For a mask head (``mask_count`` > 0) each row also carries the kept anchor's mask coefficients,
+``[B, max_det, 6 + K]`` (``K = mask_count · nm``), and the graph has a second output, the
+prototypes ``[B, nm, Hp, Wp]``; assembling the masks (coefficients @ prototypes, crop, resize to
+the original image) is left to the runtime (:class:`fruitnet.inference.onnx_runtime.OnnxDetector`),
+because it depends on each image's original size.
+
 In eager mode the same function runs torchvision's NMS, so the wrapper can be called (and traced)
 like any module; only the exported graph uses the ONNX operator.
 """
@@ -66,7 +72,8 @@ class _NonMaxSuppression(torch.autograd.Function):
 
 
 class NMSWrapper(nn.Module):
-    """A detector followed by in-graph NMS: images ``[B, 3, H, W]`` → ``[B, max_det, 6]``.
+    """A detector followed by in-graph NMS: images ``[B, 3, H, W]`` → ``[B, max_det, 6]``, for
+    a mask head ``([B, max_det, 6 + K], protos [B, nm, Hp, Wp])`` (module docstring).
 
     Args:
         model: A detection model in eval mode (decoded output); ``model.head`` splits it.
@@ -86,9 +93,11 @@ class NMSWrapper(nn.Module):
         self.model = model
         self.conf, self.iou, self.max_det = float(conf), float(iou), int(max_det)
 
-    def forward(self, images: torch.Tensor) -> torch.Tensor:
+    def forward(self, images: torch.Tensor) -> torch.Tensor | tuple[torch.Tensor, torch.Tensor]:
         pred = self.model(images)
-        boxes, scores = self.model.head.split_decoded(pred)
+        head = self.model.head
+        boxes, scores = head.split_decoded(pred)
+        masks = head.split_masks(pred) if getattr(head, "mask_count", 0) else None
         boxes, scores = boxes.float(), scores.float()
         nc = scores.shape[2]
         best = scores.argmax(2, keepdim=True)
@@ -103,12 +112,16 @@ class NMSWrapper(nn.Module):
         )
         b, c, a = selected[:, 0], selected[:, 1], selected[:, 2]
         score = per_class[b, c, a]
-        det = torch.cat((boxes[b, a], score.unsqueeze(1), c.unsqueeze(1).float()), 1)  # [K, 6]
+        columns = [boxes[b, a], score.unsqueeze(1), c.unsqueeze(1).float()]
+        if masks is not None:
+            columns.append(masks[0].float()[b, a])
+        det = torch.cat(columns, 1)  # [K, 6 (+ mask coefficients)]
         batch = torch.arange(images.shape[0], device=images.device).unsqueeze(1)
         # Rank every selection within its image; -1 marks "another image" and padding.
         ranked = torch.where(batch == b.unsqueeze(0), score.unsqueeze(0), -torch.ones_like(score))
         pad = -torch.ones_like(images[:, 0, 0, :1], dtype=score.dtype).expand(-1, self.max_det)
         ranked = torch.cat((ranked, pad), 1)
-        det = torch.cat((det, det.new_zeros((self.max_det, 6))), 0)
+        det = torch.cat((det, det.new_zeros((self.max_det, det.shape[1]))), 0)
         value, index = ranked.topk(self.max_det, 1)
-        return det[index] * (value > 0).unsqueeze(2).to(det.dtype)
+        out = det[index] * (value > 0).unsqueeze(2).to(det.dtype)
+        return out if masks is None else (out, masks[1])

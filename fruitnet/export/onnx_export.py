@@ -7,9 +7,16 @@ exporter (``torch.onnx.export(..., dynamo=False)``):
 * output ``output0``: the head's decoded predictions (``[B, 4 + nc, A]`` for anchor-free heads,
   ``[B, A, 5 + nc]`` for the YOLOv5 anchor head), or with ``nms=True`` the final detections
   ``[B, max_det, 6]`` = ``x1, y1, x2, y2, score, class`` (:mod:`fruitnet.export.nms_graph`);
+* a mask head (``head.mask_count`` > 0, e.g. ``Segment``) adds two outputs: ``coeffs``
+  ``[B, K, A]`` (``K = mask_count · nm`` mask coefficients per anchor, visible then amodal) and
+  ``protos`` ``[B, nm, Hp, Wp]`` (the prototypes, stride 4); with ``nms=True`` the coefficients
+  of each kept detection are appended to its row (``[B, max_det, 6 + K]``) and the outputs are
+  ``output0``, ``protos``. Masks are assembled outside the graph (they depend on each image's
+  original size): :class:`fruitnet.inference.onnx_runtime.OnnxDetector` does it;
 * ``dynamic=True`` makes batch, height and width dynamic (``H``, ``W`` multiples of the stride);
 * ``metadata_props``: ``names`` (JSON), ``stride``, ``strides``, ``imgsz`` (JSON ``[h, w]``),
-  ``task``, ``output_format``, ``head_output_format``, ``nms`` (+ ``conf``, ``iou``, ``max_det``),
+  ``task`` (``detect`` or ``segment``), ``mask_count``, ``nm``, ``output_format``,
+  ``head_output_format``, ``nms`` (+ ``conf``, ``iou``, ``max_det``),
   ``dynamic``, ``batch``, ``half``, ``int8``, ``fruitnet_version``, ``source``.
 
 ``onnx.checker`` validates every file written. FP16 conversion and INT8 static quantisation of
@@ -51,6 +58,24 @@ MIN_OPSET, MAX_OPSET = 11, 20
 MIN_INT8_OPSET = 13
 INPUT_NAME = "images"
 OUTPUT_NAME = "output0"
+COEFFS_NAME, PROTOS_NAME = "coeffs", "protos"
+
+
+def output_names(head: nn.Module, nms: bool) -> list[str]:
+    """The graph's output names: ``output0``, plus ``coeffs`` (not with NMS: they are in the
+    rows) and ``protos`` for a mask head."""
+    if not getattr(head, "mask_count", 0):
+        return [OUTPUT_NAME]
+    return [OUTPUT_NAME, PROTOS_NAME] if nms else [OUTPUT_NAME, COEFFS_NAME, PROTOS_NAME]
+
+
+def _dynamic_axes(head: nn.Module, nms: bool) -> dict[str, dict[int, str]]:
+    """Dynamic batch/height/width of the input and the matching axes of every output."""
+    axes = {INPUT_NAME: {0: "batch", 2: "height", 3: "width"},
+            OUTPUT_NAME: {0: "batch"} if nms else {0: "batch", head.anchor_axis: "anchors"},
+            COEFFS_NAME: {0: "batch", 2: "anchors"},
+            PROTOS_NAME: {0: "batch", 2: "proto_height", 3: "proto_width"}}  # fmt: skip
+    return {name: axes[name] for name in (INPUT_NAME, *output_names(head, nms))}
 
 
 def _sides(imgsz: Any) -> tuple[Any, Any]:
@@ -176,7 +201,8 @@ def export_onnx(
         imgsz: Input size ``H`` (= ``W``) or ``(H, W)`` used for tracing and stored in metadata.
         batch: Batch size traced (static unless ``dynamic``).
         dynamic: Dynamic batch/height/width axes.
-        nms: Append in-graph NMS (output ``[B, max_det, 6]``).
+        nms: Append in-graph NMS (output ``[B, max_det, 6]``; ``6 + K`` with the mask
+            coefficients of a mask head, whose prototypes are a second output).
         opset: ONNX opset, :data:`MIN_OPSET` to :data:`MAX_OPSET` (default 17).
         conf: NMS score threshold (``nms`` only; default ``predict.conf`` of the defaults).
         iou: NMS IoU threshold (``nms`` only; default ``predict.iou``).
@@ -202,11 +228,7 @@ def export_onnx(
     # A dynamic graph does not depend on the traced size: trace small (much faster on CPU).
     trace_hw = (2 * stride, 2 * stride) if dynamic else (h, w)
     dummy = torch.zeros(batch, 3, *trace_hw)
-    dynamic_axes = None
-    if dynamic:
-        dynamic_axes = {INPUT_NAME: {0: "batch", 2: "height", 3: "width"}}
-        output_axes = {0: "batch"} if nms else {0: "batch", model.head.anchor_axis: "anchors"}
-        dynamic_axes[OUTPUT_NAME] = output_axes
+    dynamic_axes = _dynamic_axes(model.head, nms) if dynamic else None
     # Written under a temporary name and renamed once checked: a failed export never leaves a
     # half-written model where a robot would load it.
     tmp = out.with_name(f".{out.name}.tmp")
@@ -218,7 +240,7 @@ def export_onnx(
         with torch.no_grad(), warnings.catch_warnings():
             warnings.simplefilter("ignore")  # tracer warnings about shape-derived Python values
             torch.onnx.export(graph, dummy, str(tmp), input_names=[INPUT_NAME],
-                              output_names=[OUTPUT_NAME], opset_version=opset,
+                              output_names=output_names(model.head, nms), opset_version=opset,
                               dynamic_axes=dynamic_axes, do_constant_folding=True,
                               dynamo=False)  # fmt: skip
         write_metadata(tmp, build_metadata(model, (h, w), **extra))

@@ -6,10 +6,10 @@ Files by concern: :mod:`camera` (intrinsics, back-projection, robust depth), :mo
 (Zhu et al., Biomimetics 2024), :mod:`occlusion` and :mod:`perception` (occlusion rate and
 active-perception rule, Zhang et al., Sensors 2026), :mod:`calyx` (pose and grasp points, Zhuang
 et al., Horticulturae 2026), :mod:`ripeness` (Mei et al., Agriculture 2025), :mod:`pipeline`
-(everything after a detector), :mod:`draw` and :mod:`analyze` (files in, json and previews out),
-:mod:`inputs` (frame conversion and the finiteness checks every function applies: a result a
-robot may act on is finite, or invalid with a reason, or bad input raises a ``ValueError``
-naming the field).
+(everything after a detector, instance masks included), :mod:`record` (its per-fruit result),
+:mod:`draw` and :mod:`analyze` (files in, json and previews out), :mod:`inputs` (frame conversion
+and the finiteness checks every function applies: a result a robot may act on is finite, or
+invalid with a reason, or bad input raises a ``ValueError`` naming the field).
 
 Example:
     >>> from fruitnet.harvest import Intrinsics, estimate_diameter

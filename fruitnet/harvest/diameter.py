@@ -206,6 +206,7 @@ def estimate_diameter(
     intrinsics: Intrinsics | None = None,
     params: DiameterParams | None = None,
     mask: np.ndarray | None = None,
+    depth_mask: np.ndarray | None = None,
 ) -> DiameterResult:
     """Fit the fruit's circular contour inside ``box`` and measure its diameter.
 
@@ -221,6 +222,8 @@ def estimate_diameter(
         mask: Optional ``[H, W]`` bool visible-fruit mask; restricts the depth pixels used for
             millimetres to the fruit (see :func:`fruit_depth`), and gives the contour to fit
             with ``params.source="mask"``.
+        depth_mask: Optional ``[H, W]`` bool mask restricting the depth pixels instead of
+            ``mask`` (fit the contour of an amodal mask, take depth on the visible one).
 
     Returns:
         A :class:`DiameterResult`; invalid (with a reason) instead of raising on bad input.
@@ -246,7 +249,8 @@ def estimate_diameter(
     if result.valid and drop_non_finite(result, ("center_px", "radius_px", "diameter_px")):
         result.valid, result.reason = False, "the fitted circle is not finite"
     if result.valid and depth is not None:
-        _add_millimetres(result, np.asarray(depth), image.shape[:2], intrinsics, p, mask)
+        on_fruit = mask if depth_mask is None else depth_mask
+        _add_millimetres(result, np.asarray(depth), image.shape[:2], intrinsics, p, on_fruit)
     return result
 
 

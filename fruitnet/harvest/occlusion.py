@@ -25,6 +25,18 @@ here is ``α_r2 = 0`` (set 0.1 for the paper's behaviour). Each estimate and the
 below ``negligible`` (6 %) become ``negligible_value`` (0.1 %), as in the paper. Fused:
 ``w_c ρ_colour + w_m ρ_mask`` (0.6 / 0.4), or whichever estimate exists;
 :func:`calibrate_occlusion` grid-searches ``w_c`` like the paper.
+
+Amodal estimate: a segmentation model that also predicts the fruit's full (amodal) extent gives
+the occlusion rate without any reference circle (:func:`amodal_occlusion`)::
+
+    ρ_amodal = 1 - |visible ∩ amodal| / |amodal|
+
+The value a caller acts on (``OcclusionResult.value``, its ``source``) is the amodal estimate
+when there is one, else the mask estimate when there is a visible mask (the colour rule is a
+box-only fallback: it needs the variety's ``hue_ranges`` and cannot see a fruit hidden by another
+fruit; ``fuse_mask=True`` reports the paper's fusion instead), else the colour estimate. With a
+mask the reference disc always exists (at worst the circle inscribed in the box), so every
+fruit with a mask gets a value whatever its colour.
 """
 
 from __future__ import annotations
@@ -42,6 +54,7 @@ __all__ = [
     "OcclusionCalibration",
     "OcclusionParams",
     "OcclusionResult",
+    "amodal_occlusion",
     "calibrate_occlusion",
     "enclosing_circle",
     "fruit_colour_mask",
@@ -73,6 +86,8 @@ class OcclusionParams:
             contour when a mask is given, else on the image edges, falling back to the
             enclosing circle) or ``"enclosing"``.
         diameter: Parameters of the circle fit.
+        fuse_mask: With a visible mask (and no amodal mask), report the fused colour/mask
+            value (Zhang et al.) as ``value`` instead of the mask estimate alone.
     """
 
     hue_ranges: tuple[tuple[int, int], ...] = RED_HUES
@@ -87,6 +102,7 @@ class OcclusionParams:
     negligible_value: float = 0.001
     circle: str = "fit"
     diameter: DiameterParams | None = None
+    fuse_mask: bool = False
 
     def __post_init__(self) -> None:
         check_fields(
@@ -113,16 +129,24 @@ class OcclusionResult:
     Attributes:
         colour: Colour/circle estimate (``None`` if unavailable).
         mask: Mask-statistics estimate (``None`` without a mask).
-        fused: Fused value (``None`` if neither estimate exists).
+        fused: Fused colour/mask value (``None`` if neither estimate exists).
+        amodal: ``1 - |visible ∩ amodal| / |amodal|`` (``None`` without both masks).
+        value: The estimate to act on (see the module docstring).
+        source: Which estimate ``value`` is: ``"amodal"``, ``"mask"``, ``"fused"`` or
+            ``"colour"`` (empty when there is none).
         circle: Reference disc ``(cx, cy, r)`` in image pixels.
-        circle_source: ``"given"``, ``"mask_fit"``, ``"fit"`` (image edges) or ``"enclosing"``.
-        valid: True when ``fused`` is set.
+        circle_source: ``"given"``, ``"mask_fit"``, ``"fit"`` (image edges), ``"enclosing"``
+            or ``"box"`` (inscribed in the box: an empty mask).
+        valid: True when ``value`` is set.
         reason: Why an estimate is missing (empty when both are present or not asked).
     """
 
     colour: float | None = None
     mask: float | None = None
     fused: float | None = None
+    amodal: float | None = None
+    value: float | None = None
+    source: str = ""
     circle: tuple[float, float, float] | None = None
     circle_source: str = ""
     valid: bool = False
@@ -169,12 +193,36 @@ def fuse_occlusion(
     return float((wc * colour + wm * mask) / (wc + wm))
 
 
+def amodal_occlusion(visible: np.ndarray, amodal: np.ndarray) -> float | None:
+    """``1 - |visible ∩ amodal| / |amodal|`` of two bool masks of one shape (``None`` when
+    ``amodal`` is empty). Visible pixels outside the amodal mask (a prediction may leave some)
+    do not count as visible."""
+    a = np.asarray(amodal, bool)
+    area = int(a.sum())
+    if area == 0:
+        return None
+    return float(1.0 - np.count_nonzero(np.asarray(visible, bool) & a) / area)
+
+
+def _choose(result: OcclusionResult, has_mask: bool, p: OcclusionParams) -> None:
+    """Fill ``value``/``source``/``valid`` from the estimates (see the module docstring)."""
+    if result.amodal is not None:
+        result.value, result.source = result.amodal, "amodal"
+    elif has_mask and result.mask is not None and not (p.fuse_mask and result.colour is not None):
+        result.value, result.source = result.mask, "mask"
+    elif result.fused is not None:
+        result.value = result.fused
+        result.source = "colour" if result.mask is None else "fused"
+    result.valid = result.value is not None
+
+
 def occlusion_rate(
     image: np.ndarray,
     box: np.ndarray,
     mask: np.ndarray | None = None,
     params: OcclusionParams | None = None,
     circle: tuple[float, float, float] | None = None,
+    amodal: np.ndarray | None = None,
 ) -> OcclusionResult:
     """Colour, mask and fused occlusion rates of the fruit in ``box``.
 
@@ -187,6 +235,8 @@ def occlusion_rate(
         mask: Optional ``[H, W]`` bool visible-instance mask of this fruit.
         params: Method parameters.
         circle: Optional reference disc ``(cx, cy, r)`` (e.g. from a diameter result).
+        amodal: Optional ``[H, W]`` bool amodal (full-extent) mask of this fruit; with ``mask``
+            it gives :attr:`OcclusionResult.amodal`, which becomes the ``value``.
 
     Returns:
         An :class:`OcclusionResult` (invalid with a reason on bad input); its rates lie in
@@ -199,10 +249,12 @@ def occlusion_rate(
     b, why = clip_box(box, image.shape)
     if b is None:
         return OcclusionResult(reason=why)
-    if mask is not None and np.asarray(mask).shape[:2] != image.shape[:2]:
-        return OcclusionResult(
-            reason=f"mask shape {np.asarray(mask).shape} does not match the image {image.shape[:2]}"
-        )
+    for name, m in (("mask", mask), ("amodal mask", amodal)):
+        if m is not None and np.asarray(m).shape[:2] != image.shape[:2]:
+            return OcclusionResult(
+                reason=f"{name} shape {np.asarray(m).shape} does not match the image "
+                f"{image.shape[:2]}"
+            )
     h, w = image.shape[:2]
     x1, y1 = int(max(np.floor(b[0]), 0)), int(max(np.floor(b[1]), 0))
     x2, y2 = int(min(np.ceil(b[2]), w)), int(min(np.ceil(b[3]), h))
@@ -211,7 +263,7 @@ def occlusion_rate(
     if circle is None:
         circle, source = _reference_circle(image, b, colour_px, (x1, y1), mask, p)
     if circle is None:
-        return OcclusionResult(reason="no reference circle: no fruit edge, colour or mask pixels")
+        return OcclusionResult(reason="no reference circle: no fruit edge or colour pixels")
     if np.size(circle) != 3 or not (is_finite(circle) and circle[2] > 0):
         return OcclusionResult(
             reason=f"invalid reference circle {circle}: need finite cx, cy, r > 0"
@@ -244,7 +296,14 @@ def occlusion_rate(
     fused = fuse_occlusion(result.colour, result.mask, p.weights)
     if fused is not None:
         result.fused = _negligible(fused, p)
-        result.valid = True
+    if amodal is not None:
+        if mask is None:
+            reasons.append("an amodal mask needs the visible mask too")
+        else:
+            result.amodal = amodal_occlusion(mask, amodal)
+            if result.amodal is None:
+                reasons.append("empty amodal mask")
+    _choose(result, mask is not None, p)
     result.reason = "; ".join(reasons)
     return result
 
@@ -273,7 +332,11 @@ def _reference_circle(
         pixels = colour_px
     circle = enclosing_circle(pixels)
     if circle is None:
-        return None, ""
+        if mask is None:
+            return None, ""
+        # an empty mask: the fruit the box shows is hidden, against the disc the box inscribes
+        return ((box[0] + box[2]) / 2 - 0.5, (box[1] + box[3]) / 2 - 0.5,
+                max(box[2] - box[0], box[3] - box[1]) / 2), "box"  # fmt: skip
     return (circle[0] + offset[0], circle[1] + offset[1], circle[2]), "enclosing"
 
 

@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import inspect
 from collections.abc import Callable, Iterable
-from dataclasses import asdict, dataclass, field, fields
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
@@ -22,6 +22,7 @@ from fruitnet.harvest.diameter import DiameterParams, DiameterResult, estimate_d
 from fruitnet.harvest.inputs import as_uint8_image, drop_non_finite, is_finite
 from fruitnet.harvest.occlusion import OcclusionParams, fruit_colour_mask, occlusion_rate
 from fruitnet.harvest.perception import PerceptionParams, decide
+from fruitnet.harvest.record import NUMBERS, FruitRecord
 from fruitnet.harvest.ripeness import RipenessParams, colour_ripeness
 from fruitnet.harvest.tracking import IoUTracker, MovingAverage
 from fruitnet.harvest.transforms import HandEye, try_apply_transform
@@ -30,76 +31,6 @@ from fruitnet.structures.detections import Detections
 __all__ = ["STEPS", "FruitRecord", "HarvestPipeline"]
 
 STEPS = ("diameter", "occlusion", "position", "pose", "ripeness", "decision")
-
-
-@dataclass
-class FruitRecord:
-    """Everything the pipeline knows about one fruit in one frame (mm in camera/base frames).
-
-    ``*_avg`` fields are moving averages over the fruit's track (only when tracking).
-    ``notes`` collects the reasons of every step that could not produce its value. Every number
-    of a valid record is finite (a value that cannot be is ``None``, with a note). ``valid`` is
-    False when the detection itself is unusable (a box or confidence that is not finite, a
-    confidence outside ``[0, 1]``): no step ran, ``decision`` is ``None`` and ``reason`` says
-    why.
-    """
-
-    box: list[float]
-    class_id: int
-    class_name: str
-    confidence: float
-    track_id: int | None = None
-    center_px: list[float] | None = None
-    diameter_px: float | None = None
-    diameter_mm: float | None = None
-    diameter_inlier_ratio: float | None = None
-    occlusion: float | None = None
-    occlusion_colour: float | None = None
-    occlusion_mask: float | None = None
-    center_cam_mm: list[float] | None = None
-    center_base_mm: list[float] | None = None
-    center_cam_mm_avg: list[float] | None = None
-    diameter_mm_avg: float | None = None
-    calyx_box: list[float] | None = None
-    pose_vector_px: list[float] | None = None
-    pose_angle_deg: float | None = None
-    pose_vector_cam_mm: list[float] | None = None
-    grasp_px: list[list[float]] | None = None
-    grasp_cam_mm: list[list[float]] | None = None
-    grasp_base_mm: list[list[float]] | None = None
-    ripeness: float | None = None
-    ripe_red_rule: bool | None = None
-    mean_rgb: list[float] | None = None
-    decision: str | None = None
-    decision_reason: str = ""
-    notes: list[str] = field(default_factory=list)
-    valid: bool = True
-    reason: str = ""
-
-    def to_dict(self) -> dict:
-        """JSON-serialisable mapping (plain floats, lists and strings; NaN/inf become None)."""
-        return _plain(asdict(self))
-
-
-# every number of a record, for the final finiteness sweep
-_NUMBERS = tuple(
-    f.name
-    for f in fields(FruitRecord)
-    if f.name not in ("class_name", "decision", "decision_reason", "notes", "valid", "reason")
-)
-
-
-def _plain(value):
-    if isinstance(value, dict):
-        return {k: _plain(v) for k, v in value.items()}
-    if isinstance(value, (list, tuple, np.ndarray)):
-        return [_plain(v) for v in value]
-    if isinstance(value, np.generic):
-        value = value.item()
-        return None if isinstance(value, float) and not np.isfinite(value) else value
-    if isinstance(value, float):
-        return round(value, 4) if np.isfinite(value) else None
-    return value
 
 
 @dataclass
@@ -153,6 +84,14 @@ def _is_calyx(name: str) -> bool:
     return "calyx" in name.lower() or "sepal" in name.lower()
 
 
+def _mask_box(mask: np.ndarray) -> np.ndarray | None:
+    """Pixel-edge ``x1, y1, x2, y2`` of a bool mask (``None`` when empty)."""
+    cols, rows = np.flatnonzero(mask.any(0)), np.flatnonzero(mask.any(1))
+    if not len(cols):
+        return None
+    return np.array([cols[0], rows[0], cols[-1] + 1, rows[-1] + 1], np.float64)
+
+
 class HarvestPipeline:
     """Run a detector and the harvest post-processors on RGB(-D) frames.
 
@@ -160,6 +99,10 @@ class HarvestPipeline:
         detector: An object with ``.predict(image) -> Detections`` or a callable returning
             :class:`~fruitnet.structures.detections.Detections`. Frames are RGB; a ``predict``
             with a ``bgr`` keyword (fruitnet's torch ``Predictor``) is called with ``bgr=False``.
+            Instance masks are used when the detections carry them: the diameter circle is
+            fitted on the contour of the amodal mask (``amodal_masks``), else of the visible
+            mask (``masks``), else on the image edges; occlusion comes from the amodal mask,
+            else the visible mask, else the colour rule (see :class:`FruitRecord`).
         camera: Intrinsics, or a path to a camera file (needed for mm and 3-D outputs).
         steps: Subset of :data:`STEPS` to run (default: all).
         hand_eye: Camera mounting, for base-frame outputs.
@@ -271,6 +214,7 @@ class HarvestPipeline:
             track_ids = dict(zip(tracked, ids.tolist()))
             self.position_avg.drop(self.tracker.expired)
             self.diameter_avg.drop(self.tracker.expired)
+        amodal = getattr(dets, "amodal_masks", None)
         colour = None
         if depth is not None and dets.masks is None and "diameter" in self.steps:
             colour = fruit_colour_mask(image, self.occlusion_params)  # keeps leaves off depth
@@ -289,10 +233,11 @@ class HarvestPipeline:
                 continue
             if track_ids is not None:
                 rec.track_id = int(track_ids[i])
-            mask = None if dets.masks is None else dets.masks[i]
+            mask = None if dets.masks is None else np.asarray(dets.masks[i], bool)
+            full = None if amodal is None else np.asarray(amodal[i], bool)
             calyx_box = dets.boxes[pairs[i]] if i in pairs else None
-            self._fruit(rec, frame, mask, calyx_box)
-            dropped = drop_non_finite(rec, _NUMBERS)
+            self._fruit(rec, frame, mask, full, calyx_box)
+            dropped = drop_non_finite(rec, NUMBERS)
             if dropped:  # a safety net: each step already returns finite values or None
                 rec.notes.append(f"non-finite {', '.join(dropped)} left out")
         return records
@@ -302,22 +247,23 @@ class HarvestPipeline:
         rec: FruitRecord,
         frame: _Frame,
         mask: np.ndarray | None,
+        amodal: np.ndarray | None,
         calyx_box: np.ndarray | None,
     ) -> None:
         box = np.asarray(rec.box)
-        dia = self._diameter(rec, frame, box, mask)
+        dia = self._diameter(rec, frame, box, mask, amodal)
         valid = dia is not None and dia.valid
         center = np.asarray(dia.center_px) if valid else box_center(box)
         rec.center_px = center.tolist()
         if "occlusion" in self.steps:
-            # with a mask, occlusion fits its reference circle on the mask contour itself
-            circle = (*dia.center_px, dia.radius_px) if valid and mask is None else None
-            occ = occlusion_rate(frame.image, box, mask, self.occlusion_params, circle)
-            rec.occlusion, rec.occlusion_colour, rec.occlusion_mask = (
-                occ.fused,
-                occ.colour,
-                occ.mask,
-            )
+            # the visible-mask estimate uses the circle fitted on the visible contour: reuse
+            # the diameter's when that is the one it fitted, else occlusion_rate fits it
+            own = mask is None or (amodal is None and dia is not None and dia.channel == "mask")
+            circle = (*dia.center_px, dia.radius_px) if valid and own else None
+            occ = occlusion_rate(frame.image, box, mask, self.occlusion_params, circle, amodal)
+            rec.occlusion, rec.occlusion_source = occ.value, occ.source
+            rec.occlusion_colour, rec.occlusion_mask = occ.colour, occ.mask
+            rec.occlusion_amodal = occ.amodal
             _note(rec, "occlusion", occ.reason)
         z = dia.depth_mm if valid else None
         if z is None and ("position" in self.steps or "pose" in self.steps):
@@ -336,14 +282,35 @@ class HarvestPipeline:
             rec.decision, rec.decision_reason = d.action.value, d.reason
 
     def _diameter(
-        self, rec: FruitRecord, frame: _Frame, box: np.ndarray, mask: np.ndarray | None
+        self,
+        rec: FruitRecord,
+        frame: _Frame,
+        box: np.ndarray,
+        mask: np.ndarray | None,
+        amodal: np.ndarray | None,
     ) -> DiameterResult | None:
         if "diameter" not in self.steps and "occlusion" not in self.steps:
             return None
         fruit_px = mask if mask is not None else frame.colour
-        dia = estimate_diameter(
-            frame.image, box, frame.depth, self.camera, self.diameter_params, mask=fruit_px
-        )
+        contours = []  # (mask, box) whose contour to fit, best first
+        full_box = None if amodal is None else _mask_box(amodal)
+        if full_box is not None:  # the fruit's full extent, which may reach beyond the box
+            union = np.concatenate([np.minimum(box[:2], full_box[:2]),
+                                    np.maximum(box[2:], full_box[2:])])  # fmt: skip
+            contours.append((amodal, union))
+        if mask is not None:
+            contours.append((mask, box))
+        params = replace(self.diameter_params, source="mask")
+        for contour, fit_box in contours:
+            dia = estimate_diameter(
+                frame.image, fit_box, frame.depth, self.camera, params, contour, fruit_px
+            )
+            if dia.valid:
+                break
+        else:  # no mask, or no contour gave a circle: the image edges
+            dia = estimate_diameter(
+                frame.image, box, frame.depth, self.camera, self.diameter_params, mask=fruit_px
+            )
         if dia.valid and "diameter" in self.steps:
             rec.diameter_px, rec.diameter_mm = dia.diameter_px, dia.diameter_mm
             rec.diameter_inlier_ratio = dia.inlier_ratio

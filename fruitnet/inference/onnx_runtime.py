@@ -9,6 +9,11 @@ metadata written by :func:`fruitnet.export.onnx_export.export_onnx`.
 
 Models with in-graph NMS output ``[B, max_det, 6]`` and use the ``conf``/``iou`` they were
 exported with; ``conf`` given here only filters their rows further.
+
+Mask models (metadata ``mask_count`` > 0) have the outputs ``output0``, ``coeffs``, ``protos``
+(with in-graph NMS: rows ``[B, max_det, 6 + K]`` and ``protos``); the masks are assembled here at
+each image's original size by the predictor's own code (``Predictor.assemble_masks``), so they
+equal the torch predictor's.
 """
 
 from __future__ import annotations
@@ -63,7 +68,8 @@ def ort_session(
 class OrtModule(nn.Module):
     """An ONNX Runtime session behind the ``nn.Module`` call the predictor and validator use.
 
-    ``forward(x)`` takes the float ``[B, 3, H, W]`` batch and returns ``output0`` as a tensor.
+    ``forward(x)`` takes the float ``[B, 3, H, W]`` batch and returns ``output0`` as a tensor, or
+    for a graph with several outputs (a mask head) the tuple of all outputs in graph order.
     ``names``, ``stride`` and ``head`` come from the metadata: ``head`` is the head class that
     reads the graph's decoded output (:meth:`fruitnet.heads.base.Head.for_output_format`), or
     ``None`` for a graph that ends in NMS. So the predictor and
@@ -76,6 +82,7 @@ class OrtModule(nn.Module):
         self.names = dict(metadata["names"])
         layout = str(metadata.get("head_output_format", Detect.output_format))
         self.head = None if metadata["nms"] else Head.for_output_format(layout)
+        self.mask_count = int(metadata.get("mask_count", 0))
         self.register_buffer(
             "stride", torch.tensor(metadata.get("strides", [8, 16, 32]), dtype=torch.float32)
         )
@@ -91,10 +98,11 @@ class OrtModule(nn.Module):
         return cls(session, parse_metadata(dict(session.get_modelmeta().custom_metadata_map),
                                            str(path)))  # fmt: skip
 
-    def forward(self, x: torch.Tensor) -> torch.Tensor:
+    def forward(self, x: torch.Tensor) -> torch.Tensor | tuple[torch.Tensor, ...]:
         blob = x.detach().cpu().numpy().astype(self.input_dtype, copy=False)
-        out = self.session.run(None, {self.input_name: np.ascontiguousarray(blob)})[0]
-        return torch.from_numpy(np.asarray(out, dtype=np.float32))
+        outs = self.session.run(None, {self.input_name: np.ascontiguousarray(blob)})
+        outs = tuple(torch.from_numpy(np.asarray(o, dtype=np.float32)) for o in outs)
+        return outs[0] if len(outs) == 1 else outs
 
 
 class OnnxDetector(Predictor):
@@ -116,6 +124,7 @@ class OnnxDetector(Predictor):
         names: Class id → name from the metadata.
         input_hw: Network input ``(H, W)`` the image is letterboxed to.
         has_nms: True if the graph ends in NMS.
+        mask_count: Masks per instance (0 boxes only, 1 visible, 2 visible and amodal).
         metadata: All decoded metadata.
 
     Example:
@@ -150,6 +159,7 @@ class OnnxDetector(Predictor):
         self.imgsz = max(self._input_hw)
         self.has_nms = bool(self.metadata["nms"])
         self.head = self.model.head
+        self.mask_count = self.model.mask_count
 
     @property
     def input_hw(self) -> tuple[int, int]:
@@ -169,11 +179,16 @@ class OnnxDetector(Predictor):
         if not rgb:
             return []
         x, ratio_pads = self.preprocess(rgb)
-        dets = [det[det[:, 4] > self.conf][: self.max_det] for det in self.model(x)]
-        return self.to_detections(rgb, dets, ratio_pads)
+        rows, protos = self.model(x), None
+        if self.mask_count:
+            rows, protos = rows
+        dets = [det[det[:, 4] > self.conf][: self.max_det] for det in rows]
+        return self.to_detections(rgb, dets, ratio_pads, protos)
 
     def __repr__(self) -> str:
         kind = "NMS in graph" if self.has_nms else self.head.output_format
+        if self.mask_count:
+            kind += f", {self.mask_count} mask(s)"
         return (
             f"OnnxDetector({self.path.name}, imgsz={self.input_hw}, nc={len(self.names)}, {kind})"
         )

@@ -24,6 +24,8 @@ from fruitnet.data.letterbox import letterbox, scale_boxes
 from fruitnet.device import resolve_device
 from fruitnet.errors import ImageError, PredictError
 from fruitnet.models.checkpoint import load_checkpoint, model_from_checkpoint
+from fruitnet.ops.boxes import amodal_region
+from fruitnet.ops.masks import process_masks
 from fruitnet.ops.nms import non_max_suppression
 from fruitnet.structures.detections import Detections
 
@@ -43,6 +45,8 @@ class Predictor:
 
     Attributes:
         names: Class id → name.
+        mask_count: Masks per instance of the model's head (0 boxes only, 1 visible, 2 visible
+            and amodal); with masks, :class:`Detections` carry them at the original size.
 
     Raises:
         ConfigError: ``conf`` or ``iou`` not a number in ``[0, 1]``, ``max_det`` below 1, or
@@ -68,6 +72,7 @@ class Predictor:
         self.model = model.eval().to(self.device)
         self.names = dict(model.names)
         self.head = model.head
+        self.mask_count = int(getattr(model.head, "mask_count", 0))
 
     def _to_rgb(self, image: ImageInput, bgr: bool) -> np.ndarray:
         if isinstance(image, (str, os.PathLike)):
@@ -115,7 +120,8 @@ class Predictor:
 
         Returns:
             One :class:`~fruitnet.structures.detections.Detections` per image, boxes
-            ``x1, y1, x2, y2`` in that image's original pixels.
+            ``x1, y1, x2, y2`` in that image's original pixels; for a mask model also
+            ``masks`` (and ``amodal_masks`` for an amodal head) at that image's size.
         """
         rgb = [self._to_rgb(im, bgr) for im in images]
         if not rgb:
@@ -123,25 +129,79 @@ class Predictor:
         x, ratio_pads = self.preprocess(rgb)
         pred = self.model(x)
         dets = self.postprocess(pred)
-        return self.to_detections(rgb, dets, ratio_pads)
+        return self.to_detections(rgb, dets, ratio_pads, self.protos(pred))
 
-    def postprocess(self, pred: torch.Tensor) -> list[torch.Tensor]:
-        """Decoded predictions → per image ``[n, 6]`` (box, score, class) after NMS."""
-        boxes, scores = self.head.split_decoded(pred.float())
-        return non_max_suppression(boxes, scores, self.conf, self.iou, self.max_det)
+    def postprocess(self, pred: torch.Tensor | tuple) -> list[torch.Tensor]:
+        """Decoded predictions → per image ``[n, 6]`` (box, score, class) after NMS.
+
+        For a mask head (:attr:`mask_count` > 0) each kept row also carries its anchor's mask
+        coefficients: ``[n, 6 + K]``, ``K = mask_count · nm`` (visible first, then amodal).
+        """
+        pred = _to_float(pred)
+        boxes, scores = self.head.split_decoded(pred)
+        if not self.mask_count:
+            return non_max_suppression(boxes, scores, self.conf, self.iou, self.max_det)
+        coeffs, _ = self.head.split_masks(pred)
+        dets, anchors = non_max_suppression(
+            boxes, scores, self.conf, self.iou, self.max_det, return_indices=True
+        )
+        return [torch.cat((det, coeffs[b, i]), 1) for b, (det, i) in enumerate(zip(dets, anchors))]
+
+    def protos(self, pred: torch.Tensor | tuple) -> torch.Tensor | None:
+        """The mask prototypes ``[B, nm, Hp, Wp]`` of a mask head's output (else ``None``)."""
+        if not self.mask_count:
+            return None
+        return self.head.split_masks(_to_float(pred))[1]
+
+    def assemble_masks(
+        self, det: torch.Tensor, protos: torch.Tensor, image_shape: tuple[int, int], ratio_pad
+    ) -> tuple[np.ndarray, np.ndarray | None]:
+        """Instance masks of one image at its original size, from NMS rows with coefficients.
+
+        Args:
+            det: ``[n, 6 + K]`` rows of :meth:`postprocess` (network-input pixels).
+            protos: ``[nm, Hp, Wp]`` prototypes of that image.
+            image_shape: Original ``(h, w)``.
+            ratio_pad: The letterbox's ``ratio_pad`` of that image.
+
+        Returns:
+            Visible masks bool ``[n, h, w]`` cropped to the detection box and, for
+            ``mask_count == 2``, amodal masks (else ``None``) cropped to the window around it
+            where the hidden part may lie (:func:`fruitnet.ops.boxes.amodal_region`, the crop
+            the amodal loss trains on); see :func:`fruitnet.ops.masks.process_masks`.
+        """
+        nm = protos.shape[0]
+        boxes, coeffs = det[:, :4], det[:, 6:]
+        args = (tuple(self.input_hw), tuple(image_shape), ratio_pad)
+        visible = process_masks(protos, coeffs[:, :nm], boxes, *args)
+        amodal = None
+        if self.mask_count > 1:
+            window = amodal_region(boxes)
+            amodal = process_masks(protos, coeffs[:, nm : 2 * nm], window, *args)
+            amodal = np.asarray(amodal, dtype=bool)
+        return np.asarray(visible, dtype=bool), amodal
 
     def to_detections(
-        self, images: Sequence[np.ndarray], dets: Sequence[torch.Tensor], ratio_pads: list[tuple]
+        self,
+        images: Sequence[np.ndarray],
+        dets: Sequence[torch.Tensor],
+        ratio_pads: list[tuple],
+        protos: torch.Tensor | None = None,
     ) -> list[Detections]:
-        """Network-space ``[N, 6]`` rows (box, score, class) → per-image :class:`Detections` in
-        each original image's pixels."""
+        """Network-space rows (box, score, class[, mask coefficients]) → per-image
+        :class:`Detections` in each original image's pixels; with ``protos`` (``[B, nm, Hp,
+        Wp]``) also the instance masks (:meth:`assemble_masks`)."""
         out = []
-        for img, det, rp in zip(images, dets, ratio_pads):
+        for b, (img, det, rp) in enumerate(zip(images, dets, ratio_pads)):
             det = det.cpu()
-            boxes = scale_boxes(det[:, :4], img.shape[:2], ratio_pad=rp)
+            shape = tuple(img.shape[:2])
+            boxes = scale_boxes(det[:, :4], shape, ratio_pad=rp)
             classes = det[:, 5].numpy().astype(np.int64)
+            masks = amodal = None
+            if protos is not None:
+                masks, amodal = self.assemble_masks(det, protos[b].cpu(), shape, rp)
             out.append(Detections(boxes.numpy(), det[:, 4].numpy(), classes, dict(self.names),
-                                  image_shape=tuple(img.shape[:2])))  # fmt: skip
+                                  masks, shape, amodal))  # fmt: skip
         return out
 
     def predict(self, image: ImageInput, bgr: bool = True) -> Detections:
@@ -149,6 +209,13 @@ class Predictor:
         return self.predict_batch([image], bgr=bgr)[0]
 
     __call__ = predict
+
+
+def _to_float(pred: torch.Tensor | tuple) -> torch.Tensor | tuple:
+    """A head's eval output (a tensor, or a mask head's tuple of tensors) in float32."""
+    if isinstance(pred, (tuple, list)):
+        return type(pred)(p.float() for p in pred)
+    return pred.float()
 
 
 def _integer(value: object) -> object:

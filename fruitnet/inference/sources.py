@@ -1,7 +1,8 @@
 """Run a :class:`~fruitnet.inference.predictor.Predictor` over an image, a folder or a video.
 
 Writes annotated copies and ``predictions.json`` into an output folder: for images
-``{"image": name, "shape": [h, w], "detections": [...]}`` per image, and under ``"skipped"`` the
+``{"image": name, "shape": [h, w], "detections": [...]}`` per image (a mask model's detections
+carry ``"mask"``, and ``"amodal_mask"``, as COCO RLE), and under ``"skipped"`` the
 unreadable images left out; for a video an annotated ``.mp4`` (``cv2.VideoWriter``) and
 ``{"frame": i, "detections": [...]}`` per frame.
 """
@@ -20,6 +21,7 @@ import numpy as np
 from fruitnet.data.images import find_images, read_image
 from fruitnet.errors import ImageError
 from fruitnet.inference.predictor import PredictError, Predictor
+from fruitnet.plots.masks import draw_masks
 from fruitnet.structures.detections import Detections
 
 VIDEO_SUFFIXES = (".mp4", ".avi", ".mov", ".mkv", ".m4v", ".webm")
@@ -27,9 +29,16 @@ PALETTE = ((56, 56, 255), (151, 157, 255), (31, 112, 255), (29, 178, 255), (49, 
 
 
 def annotate(image_bgr: np.ndarray, det: Detections) -> np.ndarray:
-    """A copy of a BGR image with boxes and ``name score`` labels drawn."""
-    out = image_bgr.copy()
-    thick = max(1, round(sum(out.shape[:2]) / 600))
+    """A copy of a BGR image with boxes and ``name score`` labels drawn, and the instance masks
+    when ``det`` has them (:func:`fruitnet.plots.masks.draw_masks`: filled visible masks, dashed
+    amodal outlines)."""
+    thick = max(1, round(sum(image_bgr.shape[:2]) / 600))
+    if det.masks is not None and len(det):
+        colours = [PALETTE[int(c) % len(PALETTE)] for c in det.classes]
+        out = draw_masks(image_bgr, det.masks, colours, amodal_masks=det.amodal_masks,
+                         thickness=thick)  # fmt: skip
+    else:
+        out = image_bgr.copy()
     for (x1, y1, x2, y2), score, cls in zip(det.boxes, det.scores, det.classes):
         colour = PALETTE[int(cls) % len(PALETTE)]
         p1, p2 = (int(x1), int(y1)), (int(x2), int(y2))
@@ -87,7 +96,7 @@ def predict_video(predictor: Predictor, path: Path, out_dir: Path) -> dict[str, 
                 h, w = frame.shape[:2]
                 writer = cv2.VideoWriter(str(target), cv2.VideoWriter_fourcc(*"mp4v"), fps, (w, h))
             writer.write(annotate(frame, det))
-            frames.append({"frame": i, "detections": det.to_records()})
+            frames.append({"frame": i, "detections": det.to_records(rle=True)})
     finally:
         if writer is not None:
             writer.release()
@@ -151,7 +160,7 @@ def _predict_images(
         if save_images:
             cv2.imwrite(str(out_dir / f"{f.stem}.jpg"), annotate(img, det))
         records.append(
-            {"image": f.name, "shape": list(img.shape[:2]), "detections": det.to_records()}
+            {"image": f.name, "shape": list(img.shape[:2]), "detections": det.to_records(rle=True)}
         )
     if not records:
         raise PredictError(

@@ -10,8 +10,9 @@ Rules (those of Ultralytics' ``parse_model`` in ``ultralytics/nn/tasks.py``; see
 ``docs/reference.md``): output channels of channel-scaled blocks are
 ``ceil(min(c, max_channels) * width / 8) * 8``; repeats are ``max(round(n * depth), 1)`` when
 ``n > 1``; repeat-aware blocks receive ``n`` as their third argument, other modules are stacked.
-Strings in ``args`` that name a top-level key (``nc``, ``anchors``) take its value; ``"None"`` is
-``None``. Nothing is evaluated.
+Arguments a module declares as ``scaled_args`` (e.g. ``Segment``'s ``npr``) are scaled like output
+channels. Strings in ``args`` that name a top-level key (``nc``, ``anchors``) take its value;
+``"None"`` is ``None``. Nothing is evaluated.
 
 Bounds, checked before a module is constructed so that a typo fails at once instead of
 allocating terabytes: ``depth``, ``width`` and ``max_channels`` must be positive, ``nc`` in
@@ -100,6 +101,8 @@ def _resolve_arg(value: Any, top: Mapping[str, Any]) -> Any:
             return top[value]
     if isinstance(value, list):
         return [_resolve_arg(v, top) for v in value]
+    if isinstance(value, Mapping):  # keyword form: [-1, 1, Segment, {nc: nc, amodal: true}]
+        return {k: _resolve_arg(v, top) for k, v in value.items()}
     return value
 
 
@@ -139,15 +142,7 @@ class _RowBuilder:
                 raise self.error(
                     index, name, f"output channels must be a positive int, got {c_out!r}"
                 )
-            c_raw, c_out = c_out, make_divisible(min(c_out, self.max_ch) * self.width, 8)
-            if c_out > MAX_CHANNELS:
-                raise self.error(
-                    index,
-                    name,
-                    f"{c_out} output channels ({min(c_raw, self.max_ch):g} x width "
-                    f"{self.width:g}) is more than {MAX_CHANNELS}; check the channel count and "
-                    "the scale's width",
-                )
+            c_out = self.scale_channels(index, name, c_out, "output channels")
             positional = [c_in, c_out, *([n] if spec.repeat_aware else []), *positional]
         elif role == "attention":
             positional, c_out = [c_in, *positional], c_in
@@ -162,6 +157,18 @@ class _RowBuilder:
         self.context.update(spec.context)
         return module, c_out, repr(positional)
 
+    def scale_channels(self, index: int, name: str, c: int, what: str) -> int:
+        """``make_divisible(min(c, max_channels) * width, 8)``, refused above MAX_CHANNELS."""
+        scaled = make_divisible(min(c, self.max_ch) * self.width, 8)
+        if scaled > MAX_CHANNELS:
+            raise self.error(
+                index,
+                name,
+                f"{scaled} {what} ({min(c, self.max_ch):g} x width {self.width:g}) is more than "
+                f"{MAX_CHANNELS}; check the channel count and the scale's width",
+            )
+        return scaled
+
     def _instantiate(
         self, index: int, spec: registry.ModuleSpec, args: list, kwargs: dict, n: int
     ) -> nn.Module:
@@ -170,6 +177,13 @@ class _RowBuilder:
             bound = signature.bind(*args, **kwargs)
         except TypeError as err:
             raise self._argument_error(index, spec, signature, args, kwargs, err) from None
+        for key in spec.scaled_args:  # channel counts the row gives, scaled like c_out
+            value = bound.arguments.get(key)
+            if value is None:
+                continue
+            if isinstance(value, bool) or not isinstance(value, int) or value <= 0:
+                raise self.error(index, spec.name, f"{key} must be a positive int, got {value!r}")
+            bound.arguments[key] = self.scale_channels(index, spec.name, value, key)
         for key, value in spec.scale_kwargs.get(self.scale, {}).items():
             bound.arguments[key] = value  # forced at this scale, as Ultralytics does
         for key in spec.context_kwargs:
@@ -379,7 +393,7 @@ def build_model(
                 f"{n} repeats ({n_yaml} x depth {depth:g}) is more than "
                 f"{MAX_REPEATS}; check the repeats and the scale's depth",
             )
-        args = _resolve_arg(args, top) if isinstance(args, list) else dict(args)
+        args = _resolve_arg(args, top) if isinstance(args, (list, Mapping)) else dict(args)
         module, c_out, shown = builder.build(i, spec, f, n, args, lambda x, i=i: channels_of(x, i))
         module.i, module.f, module.type = i, f, spec.name
         layers.append(module)

@@ -178,3 +178,36 @@ def bbox2dist(
     if max_dist is not None:
         dist = dist.clamp(0, max_dist)
     return dist
+
+
+#: Side of the amodal search window, in units of the visible box's longer side.
+AMODAL_WINDOW = 2.0
+
+
+def amodal_region(boxes: torch.Tensor, window: float = AMODAL_WINDOW) -> torch.Tensor:
+    """Where an occluded fruit's full extent may lie, given its visible ``xyxy`` box.
+
+    The square of side ``window · max(w, h)`` centred on the box, joined with the box: a fruit
+    whose visible part is a sliver still lies inside (its centre is at most one diameter away).
+    The amodal mask loss and the amodal mask assembly crop to this same window, so the network
+    is trained on exactly the pixels inference reads.
+
+    Args:
+        boxes: ``[..., 4]`` xyxy boxes.
+        window: The square's side over the box's longer side.
+
+    Returns:
+        ``[..., 4]`` xyxy windows (not clipped to any image).
+    """
+    x1, y1, x2, y2 = boxes.unbind(-1)
+    cx, cy = (x1 + x2) / 2, (y1 + y2) / 2
+    half = window * torch.maximum(x2 - x1, y2 - y1) / 2
+    return torch.stack(
+        (
+            torch.minimum(x1, cx - half),
+            torch.minimum(y1, cy - half),
+            torch.maximum(x2, cx + half),
+            torch.maximum(y2, cy + half),
+        ),
+        -1,
+    )

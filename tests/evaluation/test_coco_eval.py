@@ -181,7 +181,9 @@ def test_missing_file_and_bad_json(tmp_path):
     (tmp_path / "bad.json").write_text("{not json")
     with pytest.raises(ValueError, match="is not valid JSON"):
         evaluate_coco(tmp_path / "bad.json", dets)
-    with pytest.raises(ValueError, match="only 'bbox'"):
+    with pytest.raises(ValueError, match="use 'bbox' or 'segm'"):
+        evaluate_coco(gt, dets, iou_type="keypoints")
+    with pytest.raises(ValueError, match="no 'segmentation'"):  # box GT cannot be scored as segm
         evaluate_coco(gt, dets, iou_type="segm")
 
 

@@ -5,14 +5,17 @@ from __future__ import annotations
 import contextlib
 import io
 
+import cv2
 import numpy as np
 import pytest
 import torch
+from pycocotools import mask as mask_utils
 from pycocotools.coco import COCO
 from pycocotools.cocoeval import COCOeval
 
 from fruitnet.evaluation.coco_eval import STAT_NAMES
 from fruitnet.evaluation.metrics import DetectionMetrics, compute_ap, match_by_confidence
+from fruitnet.ops import masks_to_rle
 from fruitnet.plots.metrics import plot_metrics
 
 GT_AB = np.array([[0, 0, 10, 10], [20, 0, 30, 10]], dtype=np.float64)  # two 10x10 labels
@@ -209,3 +212,100 @@ def test_ultralytics_parity_without_ties():
     assert r["ul_f1"] == pytest.approx(f1.mean(), abs=1e-6)
     assert r["ul_map50_95"] == pytest.approx(ap.mean(), abs=1e-6)
     np.testing.assert_array_equal(r["confusion_matrix"], cm.matrix)
+
+
+def _masked_images(seed: int, n: int = 10, shape=(120, 160)):
+    """Random images whose instances are ellipses filling their boxes (GT and predictions)."""
+    h, w = shape
+    for dets, scores, cls, gt, gt_cls in _random_images(seed, n=n):
+        scale = np.array([w, h, w, h]) / 650
+        dets, gt = dets * scale, gt * scale
+
+        def ellipses(boxes):
+            out = np.zeros((len(boxes), h, w), np.uint8)
+            for m, (x1, y1, x2, y2) in zip(out, boxes):
+                centre = (int((x1 + x2) / 2), int((y1 + y2) / 2))
+                axes = (max(int((x2 - x1) / 2), 1), max(int((y2 - y1) / 2), 1))
+                cv2.ellipse(m, centre, axes, 0, 0, 360, 1, -1)
+            return out.astype(bool)
+
+        yield dets, scores, cls, gt, gt_cls, ellipses(dets), ellipses(gt)
+
+
+@pytest.mark.parametrize("seed", [0, 1])
+def test_mask_map_equals_pycocotools_segm(seed):
+    names = {0: "apple", 1: "pear", 2: "leaf"}
+    m, m_rle, box_only = DetectionMetrics(names), DetectionMetrics(names), DetectionMetrics(names)
+    images, anns, results = [], [], []
+    for i, (dets, scores, cls, gt, gt_cls, d_m, g_m) in enumerate(_masked_images(seed)):
+        m.update(dets, scores, cls, gt, gt_cls, pred_masks=d_m, gt_masks=g_m)
+        m_rle.update(dets, scores, cls, gt, gt_cls, pred_masks=masks_to_rle(d_m),
+                     gt_masks=torch.from_numpy(g_m))  # fmt: skip
+        box_only.update(dets, scores, cls, gt, gt_cls)
+        images.append({"id": i, "height": 120, "width": 160})
+        for c, rle in zip(gt_cls, masks_to_rle(g_m)):
+            anns.append(
+                {
+                    "id": len(anns) + 1,
+                    "image_id": i,
+                    "category_id": int(c),
+                    "segmentation": rle,
+                    "area": float(mask_utils_area(rle)),
+                    "iscrowd": 0,
+                }
+            )
+        for s, c, rle in zip(scores, cls, masks_to_rle(d_m)):
+            results.append({"image_id": i, "category_id": int(c), "segmentation": rle,
+                            "score": float(s)})  # fmt: skip
+    with contextlib.redirect_stdout(io.StringIO()):
+        coco_gt = COCO()
+        coco_gt.dataset = {
+            "images": images,
+            "annotations": anns,
+            "categories": [{"id": c, "name": n} for c, n in names.items()],
+        }
+        coco_gt.createIndex()
+        ev = COCOeval(coco_gt, coco_gt.loadRes(results), "segm")
+        ev.evaluate()
+        ev.accumulate()
+        ev.summarize()
+    r, r_rle, r_box = m.compute(), m_rle.compute(), box_only.compute()
+    assert r["mask_map50_95"] == pytest.approx(ev.stats[0], abs=1e-4)
+    assert r["mask_map50"] == pytest.approx(ev.stats[1], abs=1e-4)
+    assert 0 < r["mask_map50_95"] < r["mask_map50"] and r["mask_map50_95"] != r["map50_95"]
+    precision = ev.eval["precision"][:, :, :, 0, 2]
+    for k in (0, 1):
+        assert r["per_class"][k]["mask_map50_95"] == pytest.approx(
+            precision[:, :, k].mean(), abs=1e-4
+        )
+    assert r["per_class"][2]["mask_map50_95"] == -1
+    assert r_rle["mask_map50_95"] == r["mask_map50_95"]
+    # box metrics are unchanged by masks, and box-only runs have no mask keys
+    assert r["map50_95"] == r_box["map50_95"] and r["ul_map50"] == r_box["ul_map50"]
+    assert not any(k.startswith("mask_") for k in r_box)
+    assert not any(k.startswith("mask_") for row in r_box["per_class"].values() for k in row)
+
+
+def mask_utils_area(rle):
+    return mask_utils.area({"size": rle["size"], "counts": rle["counts"].encode()})
+
+
+def test_mask_update_errors():
+    m = DetectionMetrics({0: "apple"})
+    one = np.zeros((1, 8, 8), bool)
+    one[0, 2:5, 2:5] = True
+    m.update([], [], [], [], [])  # no instances: no masks needed, mode still open
+    m.update([[2, 2, 5, 5]], [0.9], [0], [[2, 2, 5, 5]], [0], pred_masks=one, gt_masks=one)
+    m.update([], [], [], [], [])
+    with pytest.raises(ValueError, match="no masks given, but earlier images had masks"):
+        m.update([[2, 2, 5, 5]], [0.9], [0], [], [])
+    with pytest.raises(ValueError, match="2 pred_masks for 1 instances"):
+        m.update([[2, 2, 5, 5]], [0.9], [0], [], [], pred_masks=np.repeat(one, 2, 0))
+    with pytest.raises(ValueError, match="masks of one image differ in size"):
+        m.update([[2, 2, 5, 5]], [0.9], [0], [[2, 2, 5, 5]], [0], pred_masks=one,
+                 gt_masks=np.zeros((1, 9, 8), bool))  # fmt: skip
+    assert m.compute()["mask_map50_95"] == pytest.approx(1.0)
+    boxes = DetectionMetrics({0: "apple"})
+    boxes.update([[2, 2, 5, 5]], [0.9], [0], [[2, 2, 5, 5]], [0])
+    with pytest.raises(ValueError, match="earlier images were added without masks"):
+        boxes.update([[2, 2, 5, 5]], [0.9], [0], [[2, 2, 5, 5]], [0], pred_masks=one, gt_masks=one)

@@ -45,10 +45,14 @@ def _parity(config: str, tmp_path: Path) -> list[float]:
     for shape in ((1, 3, 320, 320), (2, 3, 256, 384)):
         x = torch.rand(*shape, generator=torch.Generator().manual_seed(sum(shape)))
         with torch.no_grad():
-            want = reference(x).numpy()
-        got = session.run(None, {"images": x.numpy()})[0]
-        assert got.shape == want.shape
-        errors.append(float(np.abs(got - want).max()))
+            out = reference(x)
+        # a mask head returns (decoded, coeffs, protos): the export's three outputs, in order
+        want = [t.numpy() for t in (out if isinstance(out, tuple) else (out,))]
+        got = session.run(None, {"images": x.numpy()})
+        assert len(got) == len(want)
+        for g, w in zip(got, want):
+            assert g.shape == w.shape
+            errors.append(float(np.abs(g - w).max()))
     return errors
 
 

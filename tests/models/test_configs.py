@@ -25,11 +25,17 @@ def test_config_builds_forwards_and_trains_one_step(config, scale):
     model.eval()
     with torch.no_grad():
         decoded = model(x)
-    assert torch.isfinite(decoded).all()
+    outputs = decoded if isinstance(decoded, tuple) else (decoded,)  # mask heads: a tuple
+    assert all(torch.isfinite(t).all() for t in outputs)
     model.train()
     criterion = model.head.build_loss()
     targets = torch.tensor([[0, 0, 0.5, 0.5, 0.3, 0.4], [1, model.nc - 1, 0.3, 0.6, 0.2, 0.2]])
-    loss, items = criterion(model(x), targets)
+    masks = {}
+    if model.head.mask_count:  # one mask per target at 1/4 of the input (mask_ratio 4)
+        gt = torch.zeros(2, 32, 24, dtype=torch.uint8)
+        gt[0, 10:22, 8:16], gt[1, 16:22, 4:10] = 1, 1
+        masks = {"masks": gt, "amodal_masks": gt if model.head.mask_count == 2 else None}
+    loss, items = criterion(model(x), targets, **masks)
     optimizer = torch.optim.SGD(model.parameters(), lr=0.01)
     loss.backward()
     grads = [p.grad for p in model.parameters() if p.requires_grad]
@@ -37,4 +43,4 @@ def test_config_builds_forwards_and_trains_one_step(config, scale):
     before = [p.detach().clone() for p in model.parameters()]
     optimizer.step()
     assert any(not torch.equal(b, p) for b, p in zip(before, model.parameters()))
-    assert items.shape == (3,) and torch.isfinite(items).all()
+    assert items.shape == (len(criterion.loss_names),) and torch.isfinite(items).all()

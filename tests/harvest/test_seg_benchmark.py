@@ -1,0 +1,50 @@
+"""benchmarks/seg_harvest_accuracy.py on a tiny generated dataset, with ground-truth masks."""
+
+import importlib.util
+import json
+from pathlib import Path
+from types import SimpleNamespace
+
+import pytest
+
+from fruitnet.data.synthetic import generate_dataset
+
+BENCH = Path(__file__).resolve().parents[2] / "benchmarks"
+
+
+@pytest.fixture(scope="module")
+def bench():
+    mp = pytest.MonkeyPatch()
+    mp.syspath_prepend(str(BENCH))  # the script imports its siblings (common, harvest_accuracy)
+    spec = importlib.util.spec_from_file_location(
+        "seg_harvest_accuracy", BENCH / "seg_harvest_accuracy.py"
+    )
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    yield module
+    mp.undo()
+
+
+def test_oracle_masks_give_exact_amodal_and_close_visible_occlusion(bench, tmp_path, capsys):
+    generate_dataset(tmp_path / "d", train=0, val=3, imgsz=192, seed=1, workers=1)
+    out = tmp_path / "r.json"
+    assert bench.main(["--data", str(tmp_path / "d"), "--oracle", "--json", str(out)]) == 0
+    models = json.loads(out.read_text())["models"]
+    amodal, visible, box = models["oracle-amodal"], models["oracle-visible"], models["oracle-box"]
+    assert amodal["matched"] == amodal["gt_fruits"] > 5  # GT boxes match themselves
+    assert amodal["occlusion"]["all"]["occlusion"]["rmse"] < 1e-4
+    assert set(amodal["sources"]) == {"amodal"} and set(visible["sources"]) == {"mask"}
+    assert visible["with_occlusion"] == amodal["with_occlusion"] == 1.0
+    assert visible["occlusion"]["all"]["occlusion"]["rmse"] < 0.1
+    assert visible["circle_fit_vs_amodal"]["all"]["circle_fit"]["n"] == 0
+    assert amodal["circle_fit_vs_amodal"]["all"]["circle_fit"]["n"] == amodal["matched"]
+    assert box["occlusion"]["all"]["mask"]["n"] == 0 and "colour" in box["sources"]
+    text = capsys.readouterr().out
+    assert "| oracle-amodal | amodal |" in text and "## Occlusion RMSE" in text
+
+
+def test_matching_is_greedy_by_score(bench):
+    recs = [SimpleNamespace(box=[0, 0, 10, 10], confidence=s) for s in (0.5, 0.9)]
+    fruits = [{"visible_box": [0, 0, 10, 11]}, {"visible_box": [50, 50, 60, 60]}]
+    assert bench.match(recs, fruits, 0.5) == [(1, 0)]  # the surer one takes the fruit
+    assert bench.match(recs, fruits, 0.95) == []
