@@ -20,9 +20,10 @@ else tomato ripeness class, else the hue of ``mean_rgb``).
 
 ``--oracle`` adds pseudo-models built from the ground truth (``oracle-box``: visible boxes only;
 ``oracle-visible``: plus visible masks; ``oracle-amodal``: plus amodal masks;
-``oracle-amodal-boxcrop``: amodal masks cropped to the visible box, as mask assembly crops every
-mask to its detection box), which checks the benchmark itself (the amodal oracle must give a zero
-occlusion error) and bounds what a model can reach.
+``oracle-amodal-boxcrop``: amodal masks cropped to the visible box, what cropping them to the
+detection box would cost; fruitnet's assembly crops amodal masks to the wider
+:func:`~fruitnet.ops.boxes.amodal_region` instead), which checks the benchmark itself (the
+amodal oracle must give a zero occlusion error) and bounds what a model can reach.
 
 Usage::
 
@@ -121,6 +122,16 @@ def model(weights: str, args) -> tuple[str, str, Callable[[np.ndarray, dict], De
     pred = fruitnet.load(path, device=args.device, conf=args.conf, imgsz=args.imgsz)
     kind = ("box", "visible", "amodal")[min(int(getattr(pred, "mask_count", 0)), 2)]
     return name, kind, lambda image, gt: pred.predict(image, bgr=False)
+
+
+def _boxes_only(predict: Callable[[np.ndarray, dict], Detections]):
+    """The same detections without masks (what a box-only model would hand the pipeline)."""
+
+    def boxes(image: np.ndarray, gt: dict) -> Detections:
+        d = predict(image, gt)
+        return Detections(d.boxes, d.scores, d.classes, dict(d.names), image_shape=d.image_shape)
+
+    return boxes
 
 
 def match(recs: list, fruits: list[dict], thr: float) -> list[tuple[int, int]]:
@@ -320,6 +331,10 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--data", type=Path, required=True, help="synthetic dataset folder")
     ap.add_argument("--weights", nargs="*", default=[], help="[NAME=]checkpoint, several allowed")
     ap.add_argument("--oracle", action="store_true", help="add GT-mask pseudo-models")
+    ap.add_argument(
+        "--boxes-too", action="store_true",
+        help="also run each mask model with its masks dropped: the colour rule on the same boxes",
+    )  # fmt: skip
     ap.add_argument("--split", default="val")
     ap.add_argument("--n", type=int, default=None, help="first N images (default: all)")
     ap.add_argument("--conf", type=float, default=0.25)
@@ -334,6 +349,10 @@ def main(argv: list[str] | None = None) -> int:
     common.single_core()
     names = dataset_names(args.data)
     models = [model(w, args) for w in args.weights]
+    if args.boxes_too:
+        models += [
+            (f"{n} (boxes only)", "box", _boxes_only(fn)) for n, k, fn in models if k != "box"
+        ]
     if args.oracle:
         kinds = ("box", "visible", "amodal", "amodal-boxcrop")
         models += [(f"oracle-{k}", k.split("-")[0], oracle(k, names)) for k in kinds]

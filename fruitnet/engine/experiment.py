@@ -6,7 +6,7 @@ file::
 
     base: default.yaml          # optional, relative to this file
     model: yolov8s.yaml         # or {cfg: yolov8.yaml, scale: s}
-    data: data.yaml             # null = the embedded synthetic orchard dataset
+    data: data.yaml             # null = the embedded synthetic orchard; or synthetic-seg, ...
     train: {epochs: 30, imgsz: 640}
     augment: {close_mosaic: 5}
 
@@ -37,6 +37,7 @@ from fruitnet.config import (
     parse_override,
     resolve_config,
 )
+from fruitnet.data.config import DATA_NAMES
 from fruitnet.errors import ConfigError
 
 SECTIONS = ("model", "data", "train", "augment")
@@ -154,8 +155,9 @@ def load_experiment(
     if isinstance(model.get("cfg"), (str, Path)):
         path, name_scale = resolve_config(model["cfg"], "models", base_dir)
         model["cfg"], model["scale"] = str(path), model.get("scale") or name_scale
-    if isinstance(cfg.get("data"), (str, Path)) and cfg["data"]:
-        cfg["data"] = str(resolve_config(cfg["data"], None, base_dir)[0])
+    data = cfg.get("data")
+    if isinstance(data, (str, Path)) and data and str(data) not in DATA_NAMES:
+        cfg["data"] = str(resolve_config(data, None, base_dir)[0])
     return cfg
 
 

@@ -35,7 +35,9 @@ def final_plots(
     out += plot_metrics(validator.run(model, keep_plot_batch=True), run_dir)
     pb = validator.plot_batch
     if pb is not None:
-        grid = prediction_grid(pb["img"], pb["pred"], pb["targets"], dict(model.names))
+        grid = prediction_grid(
+            pb["img"], pb["pred"], pb["targets"], dict(model.names), masks=pb.get("masks")
+        )
         path = run_dir / "val_predictions.jpg"
         if not cv2.imwrite(str(path), cv2.cvtColor(grid, cv2.COLOR_RGB2BGR)):
             raise OSError(f"cannot write {path} (OpenCV could not write the file)")

@@ -22,25 +22,34 @@ COCO_STAT_LABELS = (
 
 def format_metrics_table(metrics: dict[str, Any]) -> str:
     """Per-class and overall P, R (Ultralytics, at max mean F1), mAP50 and mAP50-95 (COCO-style,
-    with the Ultralytics-style values alongside) as a text table."""
+    with the Ultralytics-style values alongside) as a text table; for a mask model also mask
+    mAP50 and mAP50-95 (COCO segm)."""
     head = f"{'class':<20}{'images':>7}{'labels':>8}{'P':>8}{'R':>8}{'mAP50':>8}{'mAP50-95':>10}"
     head += f"{'ul_mAP50':>10}{'ul_mAP50-95':>13}"
+    masks = "mask_map50" in metrics
+    if masks:  # a mask model: COCO segm at the original resolution
+        head += f"{'mask_mAP50':>12}{'mask_mAP50-95':>15}"
     n_img = metrics.get("n_images", 0)
 
-    def row(name: str, n_gt: int, p: float, r: float, m50: float, m: float, u50, u) -> str:
+    def row(name: str, n_gt: int, p: float, r: float, m50: float, m: float, u50, u, src) -> str:
         cells = f"{name:<20.20}{n_img:>7}{n_gt:>8}{p:>8.3f}{r:>8.3f}{m50:>8.3f}{m:>10.3f}"
-        return cells + f"{u50:>10.3f}{u:>13.3f}"
+        cells += f"{u50:>10.3f}{u:>13.3f}"
+        if masks:
+            k50, k = max(src.get("mask_map50", 0.0), 0.0), max(src.get("mask_map50_95", 0.0), 0.0)
+            cells += f"{k50:>12.3f}{k:>15.3f}"
+        return cells
 
     per_class = metrics.get("per_class", {})
     lines = [head, row(
         "all", int(metrics.get("n_gt", 0)), metrics["ul_precision"], metrics["ul_recall"],
         metrics["map50"], metrics["map50_95"], metrics["ul_map50"], metrics["ul_map50_95"],
+        metrics,
     )]  # fmt: skip
     for c in per_class.values():
         lines.append(row(
             c["name"], int(c["n_gt"]), c.get("ul_precision", 0.0), c.get("ul_recall", 0.0),
             max(c["map50"], 0.0), max(c["map50_95"], 0.0), c.get("ul_ap50", 0.0),
-            c.get("ul_ap50_95", 0.0),
+            c.get("ul_ap50_95", 0.0), c,
         ))  # fmt: skip
     speed = metrics.get("speed_ms")
     if speed:

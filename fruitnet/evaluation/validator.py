@@ -170,7 +170,12 @@ class Validator:
                     "img": batch["img"][:PLOT_IMAGES],
                     "pred": [d.cpu() for d in dets[:PLOT_IMAGES]],
                     "targets": targets[targets[:, 0] < PLOT_IMAGES],
-                }
+                    "masks": None if masks is None else [
+                        self._masks(masks, i, anchors[i], dets[i], x.shape[2:], x.shape[2:],
+                                    ((1.0, 1.0), (0.0, 0.0)))["pred_masks"]
+                        for i in range(min(len(dets), PLOT_IMAGES))
+                    ],  # at the network input, where the grid draws
+                }  # fmt: skip
             n_images += len(dets)
         model.train(was_training)
         out = dict(self.metrics.compute())

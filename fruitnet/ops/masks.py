@@ -150,7 +150,8 @@ def _instance(
     )
     window = protos[:, pya:pyb, pxa:pxb]
     logits = (coeffs @ window.reshape(len(coeffs), -1)).reshape(pyb - pya, pxb - pxa)
-    prob = 1.0 / (1.0 + np.exp(-logits))  # interpolated after the sigmoid, as the reference
+    # sigmoid without overflow (exp of a large -logit); interpolated after it, as the reference
+    prob = 0.5 + 0.5 * np.tanh(0.5 * logits)
     prob = _warp(prob, ay.proto_scale, sy, ax.proto_scale, sx, (yb - ya, xb - xa))
     if not (ay.identity and ax.identity):
         shift_y = (rows[0] + 0.5) * ay.scale - 0.5 - ya

@@ -98,6 +98,8 @@ def draw_masks(
                          f"visible masks {masks.shape}")  # fmt: skip
     if len(colours) < len(masks):
         raise ValueError(f"draw_masks: {len(colours)} colours for {len(masks)} masks")
+    if not len(masks):
+        return out
     order = np.argsort(-masks.reshape(len(masks), -1).sum(1), kind="stable")
     for i in order:
         colour = np.asarray(colours[i], dtype=np.float32)

@@ -10,6 +10,7 @@ import numpy as np
 import torch
 
 from fruitnet.plots.canvas import new_figure, save_figure
+from fruitnet.plots.masks import draw_masks
 
 GT_COLOUR, PRED_COLOUR = (0, 200, 0), (255, 60, 30)  # RGB
 
@@ -43,6 +44,7 @@ def prediction_grid(
     names: dict[int, str] | None = None,
     conf: float = 0.25,
     columns: int = 4,
+    masks: list[np.ndarray | None] | None = None,
 ) -> np.ndarray:
     """Tile network-input images (uint8 ``[B, 3, H, W]`` RGB) with GT (green) and predictions.
 
@@ -53,6 +55,8 @@ def prediction_grid(
         names: Class names for the labels.
         conf: Predictions below this score are not drawn.
         columns: Tiles per row.
+        masks: Per image the predictions' bool masks ``[n, H, W]`` at the network input (mask
+            models), drawn under the boxes; ``None`` for a box model.
 
     Returns:
         An RGB uint8 mosaic.
@@ -63,6 +67,9 @@ def prediction_grid(
     grid = np.full((rows * h, columns * w, 3), 255, np.uint8)
     for i in range(b):
         tile = np.ascontiguousarray(images[i].permute(1, 2, 0).numpy())
+        if masks is not None and masks[i] is not None and len(masks[i]):
+            shown = (preds[i][:, 4] >= conf).numpy()
+            tile = draw_masks(tile, masks[i][shown], [PRED_COLOUR] * int(shown.sum()))
         if targets is not None:
             for t in targets[targets[:, 0] == i].tolist():
                 cx, cy, bw, bh = t[2] * w, t[3] * h, t[4] * w, t[5] * h

@@ -18,3 +18,10 @@
 - {config: yolov8-faster.yaml, scale: n, nc: 80, params: 2452000, gflops: 7.09}
 - {config: yolov8-faster.yaml, scale: n, nc: 1, params: 2305843, gflops: 6.43}
 - {config: yolov8-faster.yaml, scale: s, nc: 80, params: 8345760}
+# instance segmentation (Ultralytics 8.4.190 SegmentationModel, unfused)
+- {config: yolov8-seg.yaml, scale: n, nc: 80, params: 3409968, gflops: 12.14}
+- {config: yolov8-seg.yaml, scale: n, nc: 1, params: 3263811, gflops: 11.48}
+- {config: yolov8-seg.yaml, scale: s, nc: 80, params: 11821056, gflops: 40.34}
+- {config: yolov8-seg.yaml, scale: s, nc: 1, params: 11790483}
+- {config: yolo11-seg.yaml, scale: n, nc: 80, params: 2876848, gflops: 9.96}
+- {config: yolo11-seg.yaml, scale: n, nc: 1, params: 2842803, gflops: 9.79}

@@ -260,3 +260,16 @@ def test_ultralytics_seg_checkpoint_imports_with_same_outputs(tmp_path):
         assert (pred[0] - want[:, :6]).abs().max() <= 1e-4
         assert (pred[1] - want[:, 6:]).abs().max() <= 1e-4
         assert (pred[2] - want_protos).abs().max() <= 1e-4
+
+
+def test_keyword_form_resolves_nc_and_builds_the_amodal_head():
+    """``Segment, {nc: nc, amodal: true}``: the mapping's "nc" is the model's class count (not
+    the head's default 80) and npr is width-scaled as in the positional form."""
+    data = yaml.safe_load((config_root() / "models" / "yolov8-seg.yaml").read_text())
+    data["head"][-1][-1] = {"nc": "nc", "nm": 32, "npr": 256, "amodal": True}
+    model = fruitnet.build_model(data, nc=2, scale="n")
+    positional = fruitnet.build_model("yolov8n-seg-amodal.yaml", nc=2)
+    assert model.head.nc == 2 and model.head.mask_count == 2
+    assert sum(p.numel() for p in model.parameters()) == sum(
+        p.numel() for p in positional.parameters()
+    )

@@ -99,3 +99,11 @@ def test_dashed_contour_has_gaps_and_draw_masks_refuses_bad_sizes():
         draw_masks(img, np.zeros((1, 20, 59), bool), [(0, 0, 0)])
     with pytest.raises(ValueError, match="1 colours for 2 masks"):
         draw_masks(img, np.zeros((2, 20, 60), bool), [(0, 0, 0)])
+
+
+def test_draw_masks_with_no_masks_returns_the_image() -> None:
+    from fruitnet.plots.masks import draw_masks
+
+    img = np.full((8, 10, 3), 7, np.uint8)
+    out = draw_masks(img, np.zeros((0, 8, 10), bool), [])
+    assert out is not img and (out == img).all()
