@@ -100,9 +100,11 @@ class HarvestPipeline:
             :class:`~fruitnet.structures.detections.Detections`. Frames are RGB; a ``predict``
             with a ``bgr`` keyword (fruitnet's torch ``Predictor``) is called with ``bgr=False``.
             Instance masks are used when the detections carry them: the diameter circle is
-            fitted on the contour of the amodal mask (``amodal_masks``), else of the visible
-            mask (``masks``), else on the image edges; occlusion comes from the amodal mask,
-            else the visible mask, else the colour rule (see :class:`FruitRecord`).
+            fitted on the contour of the amodal mask (``amodal_masks``); with a visible mask
+            only, on the image edges within the mask (``mask_diameter="edges"``, falling back
+            to the mask's contour) or on its contour (``"contour"``); without masks on the
+            image edges. Occlusion comes from the amodal mask, else the visible mask against
+            the circle fitted on its contour, else the colour rule (see :class:`FruitRecord`).
         camera: Intrinsics, or a path to a camera file (needed for mm and 3-D outputs).
         steps: Subset of :data:`STEPS` to run (default: all).
         hand_eye: Camera mounting, for base-frame outputs.
@@ -116,6 +118,11 @@ class HarvestPipeline:
         occlusion: Occlusion parameters.
         ripeness: Ripeness parameters.
         perception: Decision thresholds.
+        mask_diameter: ``"edges"`` or ``"contour"``, the diameter with a visible mask only. A
+            predicted mask's outline is coarser than the image's edges (its prototypes are at
+            a quarter of the input resolution): on the synthetic orchard, yolov8n-seg's
+            masks give a 2.2 % median diameter error by their contour and 1.3 % by the edges
+            (``benchmarks/seg_harvest_accuracy.py``).
     """
 
     def __init__(
@@ -133,6 +140,7 @@ class HarvestPipeline:
         occlusion: OcclusionParams | None = None,
         ripeness: RipenessParams | None = None,
         perception: PerceptionParams | None = None,
+        mask_diameter: str = "edges",
     ) -> None:
         self.predict = _rgb_predict(detector.predict if hasattr(detector, "predict") else detector)
         if isinstance(camera, (str, Path)):
@@ -146,6 +154,12 @@ class HarvestPipeline:
             )
         self.hand_eye, self.is_calyx = hand_eye, calyx
         self.diameter_params = diameter or DiameterParams()
+        if mask_diameter not in ("edges", "contour"):
+            raise ValueError(
+                f"HarvestPipeline: mask_diameter must be 'edges' or 'contour', "
+                f"got {mask_diameter!r}"
+            )
+        self.mask_diameter = mask_diameter
         self.occlusion_params = occlusion or OcclusionParams()
         self.ripeness_params = ripeness or RipenessParams()
         self.perception_params = perception or PerceptionParams()
@@ -298,16 +312,25 @@ class HarvestPipeline:
             union = np.concatenate([np.minimum(box[:2], full_box[:2]),
                                     np.maximum(box[2:], full_box[2:])])  # fmt: skip
             contours.append((amodal, union))
+        edges_first = mask is not None and amodal is None and self.mask_diameter == "edges"
+        dia = None
+        if edges_first:
+            # a predicted visible mask is coarser than the image's edges: fit the edges on the
+            # mask's pixels first (Canny + RANSAC), the mask's own contour only when they fail
+            dia = estimate_diameter(
+                frame.image, box, frame.depth, self.camera, self.diameter_params, mask=fruit_px
+            )
         if mask is not None:
             contours.append((mask, box))
         params = replace(self.diameter_params, source="mask")
-        for contour, fit_box in contours:
+        for contour, fit_box in contours if dia is None or not dia.valid else []:
             dia = estimate_diameter(
                 frame.image, fit_box, frame.depth, self.camera, params, contour, fruit_px
             )
             if dia.valid:
                 break
-        else:  # no mask, or no contour gave a circle: the image edges
+        if dia is None or (not dia.valid and not edges_first):
+            # no mask, or no contour gave a circle: the image edges
             dia = estimate_diameter(
                 frame.image, box, frame.depth, self.camera, self.diameter_params, mask=fruit_px
             )

@@ -14,7 +14,7 @@ import torch
 import torch.nn as nn
 import torch.nn.functional as F
 
-from fruitnet.heads.assigner import TaskAlignedAssigner
+from fruitnet.heads.assigner import Assignment, TaskAlignedAssigner
 from fruitnet.ops.boxes import bbox2dist, bbox_iou, dist2bbox, make_anchors, xywh2xyxy
 
 V8_DEFAULTS = {"box": 7.5, "cls": 0.5, "dfl": 1.5, "tal_topk": 10}
@@ -111,6 +111,14 @@ class DetectionLoss(nn.Module):
     def forward(
         self, raw: list[torch.Tensor], targets: torch.Tensor
     ) -> tuple[torch.Tensor, torch.Tensor]:
+        items = self.terms(raw, targets)[1]
+        return items.sum() * raw[0].shape[0], items.detach()
+
+    def terms(
+        self, raw: list[torch.Tensor], targets: torch.Tensor
+    ) -> tuple[Assignment, torch.Tensor, torch.Tensor]:
+        """The assignment, the gained ``[3]`` (box, cls, dfl) items (not detached) and the input
+        size ``(H, W)`` in pixels: what heads that add terms (masks) build on."""
         b = raw[0].shape[0]
         flat = torch.cat([r.view(b, self.no, -1) for r in raw], 2)
         pred_dist, logits = flat.split((4 * self.reg_max, self.nc), 1)
@@ -142,7 +150,7 @@ class DetectionLoss(nn.Module):
         )
         items = torch.stack((loss_box, loss_cls, loss_dfl)) / scores_sum
         items = items * torch.tensor(self.gains, device=items.device, dtype=items.dtype)
-        return items.sum() * b, items.detach()
+        return assigned, items, imgsz
 
     def decode(self, points: torch.Tensor, pred_dist: torch.Tensor) -> torch.Tensor:
         """Expected ltrb distances (softmax · bin index) → xyxy boxes in grid units."""

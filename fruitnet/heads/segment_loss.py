@@ -15,8 +15,8 @@ import torch
 import torch.nn.functional as F
 
 from fruitnet.heads.assigner import Assignment
-from fruitnet.heads.detect_loss import DetectionLoss, pad_targets
-from fruitnet.ops.boxes import amodal_region, make_anchors, xywh2xyxy
+from fruitnet.heads.detect_loss import DetectionLoss
+from fruitnet.ops.boxes import amodal_region, xywh2xyxy
 
 
 def _box_crop(values: torch.Tensor, boxes: torch.Tensor) -> torch.Tensor:
@@ -120,7 +120,7 @@ class SegmentationLoss(DetectionLoss):
         raw, coeffs, protos = outputs
         b = raw[0].shape[0]
         targets = targets.to(protos.device, protos.dtype)
-        assigned, det_items, imgsz = self._detection(raw, targets)
+        assigned, det_items, imgsz = self.terms(raw, targets)
         coeffs = coeffs.permute(0, 2, 1)  # [B, A, K]
         visible = coeffs[..., : self.nm]
         zero = protos.sum() * 0 + coeffs.sum() * 0  # keeps every output in the graph
@@ -146,39 +146,6 @@ class SegmentationLoss(DetectionLoss):
             parts.append(amodal * box_gain)
         items = torch.stack(parts)
         return items.sum() * b, items.detach()
-
-    def _detection(
-        self, raw: list[torch.Tensor], targets: torch.Tensor
-    ) -> tuple[Assignment, torch.Tensor, torch.Tensor]:
-        """Assignment, gained ``(box, cls, dfl)`` and the input size ``(H, W)`` in pixels."""
-        b = raw[0].shape[0]
-        flat = torch.cat([r.view(b, self.no, -1) for r in raw], 2)
-        pred_dist, logits = flat.split((4 * self.reg_max, self.nc), 1)
-        pred_dist = pred_dist.permute(0, 2, 1).contiguous()
-        logits = logits.permute(0, 2, 1).contiguous()
-        stride = self.stride.to(logits.device, logits.dtype)
-        points, stride_a = make_anchors(raw, stride, 0.5)
-        imgsz = torch.tensor(raw[0].shape[2:], device=logits.device, dtype=logits.dtype) * stride[0]
-        labels, gt_boxes, valid = pad_targets(targets.to(logits.dtype), b, imgsz[[1, 0, 1, 0]])
-        pred_boxes = self.decode(points, pred_dist)
-        assigned = self.assigner(
-            logits.detach().sigmoid(),
-            (pred_boxes.detach() * stride_a).to(gt_boxes.dtype),
-            points * stride_a,
-            labels,
-            gt_boxes,
-            valid,
-        )
-        scores_sum = assigned.scores.sum().clamp(min=1)
-        loss_cls = F.binary_cross_entropy_with_logits(
-            logits, assigned.scores.to(logits.dtype), reduction="none"
-        ).sum()
-        loss_box, loss_dfl = self.box_losses(
-            pred_dist, pred_boxes, points, assigned.boxes / stride_a, assigned.scores,
-            assigned.fg_mask,
-        )  # fmt: skip
-        items = torch.stack((loss_box, loss_cls, loss_dfl)) / scores_sum
-        return assigned, items * torch.tensor(self.gains, device=items.device), imgsz
 
     def _mask_term(
         self,

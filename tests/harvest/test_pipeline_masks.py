@@ -136,3 +136,24 @@ def test_the_diameter_is_fitted_on_the_mask_not_the_image():
     assert run(s, detections(s, masks=False)).diameter_px is None
     rec = run(s, detections(s))
     assert abs(rec.diameter_px - 90.0) < 2.0 and abs(rec.occlusion - s.occlusion) < 0.05
+
+
+def test_a_coarse_predicted_mask_gets_its_diameter_from_the_image_edges():
+    """A predicted mask's outline is blocky (quarter-resolution prototypes): by default the
+    diameter comes from the image edges within the mask, the contour fit only on request."""
+    import cv2
+
+    s = make_scene(radius=45.0, colour=YELLOW, seed=7)
+    small = cv2.resize(
+        s.visible.astype(np.uint8), None, fx=0.25, fy=0.25, interpolation=cv2.INTER_AREA
+    )
+    h, w = s.visible.shape
+    coarse = cv2.resize(small, (w, h), interpolation=cv2.INTER_NEAREST).astype(bool)
+    coarse = cv2.erode(coarse.astype(np.uint8), np.ones((3, 3), np.uint8)).astype(bool)
+    det = detections(s, visible=coarse)
+    edges, contour = run(s, det), run(s, det, mask_diameter="contour")
+    assert abs(edges.diameter_px - 90.0) < 1.0
+    assert abs(edges.diameter_px - 90.0) < abs(contour.diameter_px - 90.0)
+    assert edges.occlusion is not None and contour.occlusion == edges.occlusion
+    with pytest.raises(ValueError, match="mask_diameter"):
+        HarvestPipeline(lambda im: det, s.camera, mask_diameter="hough")
