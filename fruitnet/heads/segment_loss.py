@@ -19,22 +19,17 @@ from fruitnet.heads.detect_loss import DetectionLoss
 from fruitnet.ops.boxes import amodal_region, xywh2xyxy
 
 
-def _box_crop(values: torch.Tensor, boxes: torch.Tensor) -> torch.Tensor:
-    """Zero ``values [n, h, w]`` outside ``boxes [n, 4]`` (xyxy pixels; ``x1 <= col < x2``)."""
-    _, h, w = values.shape
-    x1, y1, x2, y2 = boxes[:, :, None].unbind(1)  # each [n, 1]
-    cols = torch.arange(w, device=values.device, dtype=boxes.dtype)[None]
-    rows = torch.arange(h, device=values.device, dtype=boxes.dtype)[None]
-    inside_cols = (cols >= x1) & (cols < x2)  # [n, w]
-    inside_rows = (rows >= y1) & (rows < y2)  # [n, h]
-    return values * inside_rows[:, :, None] * inside_cols[:, None, :]
-
-
 def mask_bce(
     gt: torch.Tensor, coeffs: torch.Tensor, protos: torch.Tensor, boxes: torch.Tensor,
     area: torch.Tensor,
 ) -> torch.Tensor:  # fmt: skip
     """Σ over instances of the box-cropped mean BCE, each divided by its box's area fraction.
+
+    Ultralytics computes the BCE over the whole prototype map and zeroes it outside the box
+    (pixel ``(r, c)`` counts when ``x1 <= c < x2`` and ``y1 <= r < y2``); only the pixels inside
+    count, so here the logits and the BCE are computed on the box's pixels alone, once per
+    distinct box (the positive anchors of one GT share it): the same sum, a fraction of the
+    work, forward and backward.
 
     Args:
         gt: ``[n, h, w]`` target masks (0/1 floats).
@@ -43,9 +38,20 @@ def mask_bce(
         boxes: ``[n, 4]`` xyxy crop boxes in mask pixels.
         area: ``[n]`` box area / image area.
     """
-    logits = torch.einsum("in,nhw->ihw", coeffs, protos)
-    bce = F.binary_cross_entropy_with_logits(logits, gt, reduction="none")
-    return (_box_crop(bce, boxes).mean(dim=(1, 2)) / area).sum()
+    nm, h, w = protos.shape
+    total = coeffs.sum() * 0
+    unique, inverse = torch.unique(boxes.detach(), dim=0, return_inverse=True)
+    limit = torch.tensor([w, h, w, h], device=boxes.device, dtype=boxes.dtype)
+    bounds = torch.minimum(torch.ceil(unique).clamp(min=0), limit).long().tolist()
+    for k, (c0, r0, c1, r1) in enumerate(bounds):
+        if c1 <= c0 or r1 <= r0:
+            continue
+        sel = inverse == k
+        logits = coeffs[sel] @ protos[:, r0:r1, c0:c1].reshape(nm, -1)
+        target = gt[:, r0:r1, c0:c1][sel].reshape(logits.shape)
+        bce = F.binary_cross_entropy_with_logits(logits, target, reduction="none").sum(1)
+        total = total + (bce / (h * w) / area[sel]).sum()
+    return total
 
 
 class SegmentationLoss(DetectionLoss):
