@@ -123,6 +123,9 @@ class HarvestPipeline:
             a quarter of the input resolution): on the synthetic orchard, yolov8n-seg's
             masks give a 2.2 % median diameter error by their contour and 1.3 % by the edges
             (``benchmarks/seg_harvest_accuracy.py``).
+        use_amodal: Use the detections' amodal masks when they carry them; ``False`` treats an
+            amodal model as a visible-mask one (its visible masks, circle fit and edges), which
+            measured better for the 20-epoch yolov8n-seg-amodal of the README.
     """
 
     def __init__(
@@ -141,6 +144,7 @@ class HarvestPipeline:
         ripeness: RipenessParams | None = None,
         perception: PerceptionParams | None = None,
         mask_diameter: str = "edges",
+        use_amodal: bool = True,
     ) -> None:
         self.predict = _rgb_predict(detector.predict if hasattr(detector, "predict") else detector)
         if isinstance(camera, (str, Path)):
@@ -159,7 +163,7 @@ class HarvestPipeline:
                 f"HarvestPipeline: mask_diameter must be 'edges' or 'contour', "
                 f"got {mask_diameter!r}"
             )
-        self.mask_diameter = mask_diameter
+        self.mask_diameter, self.use_amodal = mask_diameter, bool(use_amodal)
         self.occlusion_params = occlusion or OcclusionParams()
         self.ripeness_params = ripeness or RipenessParams()
         self.perception_params = perception or PerceptionParams()
@@ -228,7 +232,7 @@ class HarvestPipeline:
             track_ids = dict(zip(tracked, ids.tolist()))
             self.position_avg.drop(self.tracker.expired)
             self.diameter_avg.drop(self.tracker.expired)
-        amodal = getattr(dets, "amodal_masks", None)
+        amodal = getattr(dets, "amodal_masks", None) if self.use_amodal else None
         colour = None
         if depth is not None and dets.masks is None and "diameter" in self.steps:
             colour = fruit_colour_mask(image, self.occlusion_params)  # keeps leaves off depth

@@ -157,3 +157,13 @@ def test_a_coarse_predicted_mask_gets_its_diameter_from_the_image_edges():
     assert edges.occlusion is not None and contour.occlusion == edges.occlusion
     with pytest.raises(ValueError, match="mask_diameter"):
         HarvestPipeline(lambda im: det, s.camera, mask_diameter="hough")
+
+
+def test_use_amodal_false_reads_an_amodal_model_as_a_visible_one():
+    s = make_scene(radius=45.0, colour=GREEN, occluder_frac=0.4, seed=5)
+    det = detections(s, amodal=True)
+    with_amodal = run(s, det)
+    without = run(s, det, use_amodal=False)
+    assert with_amodal.occlusion_source == "amodal" and with_amodal.occlusion_amodal is not None
+    assert without.occlusion_source == "mask" and without.occlusion_amodal is None
+    assert abs(without.occlusion - s.occlusion) < 0.05
