@@ -14,6 +14,7 @@ import pytest
 import torch
 from pycocotools import mask as mask_utils
 
+from fruitnet.data.letterbox import scale_boxes
 from fruitnet.inference.predictor import Predictor, load
 from fruitnet.inference.sources import annotate
 from fruitnet.models.checkpoint import save_checkpoint
@@ -60,12 +61,17 @@ def test_masks_at_the_original_size_and_inside_the_boxes(predictor):
     area = det.masks.sum((1, 2))
     assert (area > 0).all() and (area < det.masks[0].size).all()
     assert (det.masks != det.amodal_masks).any()  # the amodal coefficients are their own
+    # amodal masks: inside the window around the (network-space, unclipped) box where the
+    # hidden part may lie, mapped to the original image as the assembly maps it
+    x, (ratio_pad,) = predictor.preprocess([np.ascontiguousarray(img[:, :, ::-1])])
+    with torch.no_grad():
+        rows = predictor.postprocess(predictor.model(x))[0]
+    windows = scale_boxes(amodal_region(rows[:, :4].double()), (72, 120), ratio_pad=ratio_pad)
+    assert len(windows) == len(det)
     beyond = 0
-    for box, mask, amodal in zip(det.boxes, det.masks, det.amodal_masks):
+    for box, window, mask, amodal in zip(det.boxes, windows, det.masks, det.amodal_masks):
         assert not (mask & ~_inside(box, mask.shape)).any()  # visible: inside the box
-        # amodal: inside the window around the box where the hidden part may lie
-        window = amodal_region(torch.as_tensor(box, dtype=torch.float64)).numpy()
-        assert not (amodal & ~_inside(window, mask.shape)).any()
+        assert not (amodal & ~_inside(window.numpy(), mask.shape)).any()
         beyond += int((amodal & ~_inside(box, mask.shape)).sum())
     assert beyond > 0  # and not cropped to the visible box
 
