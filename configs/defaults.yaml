@@ -32,8 +32,10 @@ train:                  # tuned for a short CPU schedule (Ultralytics: 100 epoch
   ema_decay: 0.9999
   ema_tau: 2000
   clip_grad: 10.0       # gradient norm clip; 0 = off
-  amp: true             # mixed precision (CUDA only)
-  channels_last: true
+  amp: true             # mixed precision: fp16 on CUDA, bf16 autocast on CPUs with native bf16
+                        # (AVX512-BF16/AMX; others train fp32 with a notice); false | bf16 | fp16
+  channels_last: auto   # true | false | auto: time both formats once per machine and model, keep
+                        # the faster (cached under $FRUITNET_HOME/probes)
   bn_momentum: null     # BatchNorm momentum while training; null keeps the model's (0.03)
   patience: 50          # epochs without a better fitness before an early stop; 0 = never
   val_conf: 0.001       # validation (mAP) thresholds, also the defaults of `fruitnet val`

@@ -37,13 +37,14 @@ _API = {
     "DetectionMetrics": ("fruitnet.evaluation.metrics", "DetectionMetrics"),
     "load": ("fruitnet.inference.predictor", "load"),
     "OnnxDetector": ("fruitnet.inference.onnx_runtime", "OnnxDetector"),
+    "OpenVinoDetector": ("fruitnet.inference.openvino_runtime", "OpenVinoDetector"),
     "HarvestPipeline": ("fruitnet.harvest.pipeline", "HarvestPipeline"),
     "configure_cpu": ("fruitnet.device", "configure_cpu"),
 }
 _SUBPACKAGES = (
     "ablation", "attention", "backbones", "benchmark", "cli", "config", "data", "device",
     "engine", "errors", "evaluation", "export", "harvest", "heads", "inference", "models",
-    "necks", "ops", "plots", "registry", "structures",
+    "necks", "ops", "plots", "precision", "registry", "structures",
 )  # fmt: skip
 
 

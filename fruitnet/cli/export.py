@@ -1,24 +1,39 @@
-"""Export fruitnet weights (or a model config, random init) to ONNX.
+"""Export fruitnet weights (or a model config, random init) to ONNX or OpenVINO IR.
 
 Exit codes: 0 written, 2 bad input (missing weights, bad sizes or thresholds, an unsupported
 opset, an output that cannot be written, no readable calibration image; unreadable ones among
 good ones are skipped with a warning). A failed export leaves nothing of its own behind.
+
+``--format openvino`` converts the ONNX graph to an OpenVINO IR (``<stem>_openvino_model/`` with
+``<stem>.xml`` + ``.bin``, the ONNX metadata in its rt_info) at ``--precision f32`` (default),
+``bf16`` (an inference-precision hint applied when the model is compiled) or ``int8`` (NNCF
+post-training quantisation on ``--calib`` images; ``--int8`` means the same).
 
 Examples:
     fruitnet export --weights runs/train/exp/weights/best.pt          # → best.onnx beside it
     fruitnet export --weights best.pt --dynamic --nms                 # in-graph NMS
     fruitnet export --weights best.pt --int8 --calib data/images/train --data data.yaml
     fruitnet export --weights yolov8n.yaml --nc 1 --out /tmp/v8n.onnx # random init
+    fruitnet export --weights best.pt --format openvino               # → best_openvino_model/
+    fruitnet export --weights best.pt --format openvino --precision int8 --calib data/images/train
 """
 
 from __future__ import annotations
 
 import argparse
 import sys
+import tempfile
+from pathlib import Path
+
+FORMATS = ("onnx", "openvino")
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--weights", required=True, help="fruitnet .pt checkpoint or model YAML")
+    p.add_argument("--format", default="onnx", choices=FORMATS, help="onnx (default) or openvino")
+    p.add_argument(
+        "--precision", help="openvino: f32 (default), bf16 (inference hint) or int8 (needs --calib)"
+    )
     p.add_argument("--imgsz", type=int, nargs="+", help="H [W] (default: training size or 640)")
     p.add_argument("--batch", type=int, default=1, help="traced batch size")
     p.add_argument("--dynamic", action="store_true", help="dynamic batch, height and width")
@@ -26,14 +41,26 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--conf", type=float, help="NMS score threshold (default: predict.conf)")
     p.add_argument("--iou", type=float, help="NMS IoU threshold (default: predict.iou)")
     p.add_argument("--max-det", type=int, help="detections per image (default: predict.max_det)")
-    p.add_argument("--half", action="store_true", help="float16 weights and input")
-    p.add_argument("--int8", action="store_true", help="INT8 static quantisation (QDQ)")
-    p.add_argument("--calib", help="folder of calibration images for --int8")
+    p.add_argument("--half", action="store_true", help="onnx: float16 weights and input")
+    p.add_argument("--int8", action="store_true",
+                   help="INT8 static quantisation (onnx: QDQ; openvino: NNCF)")  # fmt: skip
+    p.add_argument("--calib", help="folder of calibration images for INT8")
     p.add_argument("--calib-images", type=int, default=64, help="calibration images used")
-    p.add_argument("--data", help="with --int8: data YAML whose val split gives the mAP change")
+    p.add_argument("--data", help="with INT8: data YAML whose val split gives the mAP change")
     p.add_argument("--opset", type=int, default=17, help="ONNX opset, 11 to 20 (default 17)")
     p.add_argument("--nc", type=int, help="classes when --weights is a model YAML")
-    p.add_argument("--out", help="output .onnx (default: next to the weights, same stem)")
+    p.add_argument("--out", help="output .onnx, or for openvino a .xml or a NAME_openvino_model "
+                   "folder (default: next to the weights, same stem)")  # fmt: skip
+
+
+def _precision(args: argparse.Namespace) -> str:
+    """The OpenVINO precision ``--precision`` / ``--int8`` ask for (one of them may be given)."""
+    if args.int8 and args.precision and args.precision.lower() != "int8":
+        raise ValueError(f"--int8 and --precision {args.precision} contradict; give one")
+    if args.half:
+        raise ValueError("--half is for ONNX; OpenVINO keeps float32 weights (--precision bf16 "
+                         "for a reduced-precision hint)")  # fmt: skip
+    return "int8" if args.int8 else (args.precision or "f32")  # checked by export_openvino
 
 
 def run(args: argparse.Namespace) -> int:
@@ -44,12 +71,14 @@ def run(args: argparse.Namespace) -> int:
         if len(args.imgsz) > 2:
             raise ValueError("--imgsz takes H or H W")
         imgsz = args.imgsz[0] if len(args.imgsz) == 1 else tuple(args.imgsz)
-    path = export(
-        args.weights, out=args.out, imgsz=imgsz, batch=args.batch, dynamic=args.dynamic,
-        nms=args.nms, half=args.half, int8=args.int8, calib=args.calib,
-        calib_images=args.calib_images, opset=args.opset, conf=args.conf, iou=args.iou,
-        max_det=args.max_det, nc=args.nc,
-    )  # fmt: skip
+    options = dict(imgsz=imgsz, batch=args.batch, dynamic=args.dynamic, nms=args.nms,
+                   calib=args.calib, calib_images=args.calib_images, opset=args.opset,
+                   conf=args.conf, iou=args.iou, max_det=args.max_det, nc=args.nc)  # fmt: skip
+    if args.format == "openvino":
+        return _run_openvino(args, options)
+    if args.precision:
+        raise ValueError("--precision is for --format openvino; ONNX takes --half or --int8")
+    path = export(args.weights, out=args.out, half=args.half, int8=args.int8, **options)
     if args.int8:
         from fruitnet.benchmark.int8 import format_int8_report, int8_report
 
@@ -58,3 +87,62 @@ def run(args: argparse.Namespace) -> int:
               file=sys.stderr)  # fmt: skip
     print(path)
     return 0
+
+
+def _run_openvino(args: argparse.Namespace, options: dict) -> int:
+    from fruitnet.export.openvino_export import export_openvino
+
+    precision = _precision(args)
+    path = export_openvino(args.weights, out=args.out, precision=precision, **options)
+    if precision == "int8":
+        from fruitnet.benchmark.int8 import format_int8_report
+
+        float_options = {k: v for k, v in options.items() if k not in ("calib", "calib_images")}
+        with tempfile.TemporaryDirectory(prefix="fruitnet-openvino-f32-") as tmp:
+            f32 = export_openvino(args.weights, out=Path(tmp) / "f32_openvino_model",
+                                  **float_options)  # fmt: skip
+            report = openvino_int8_report(f32, path, data=args.data)
+        print(format_int8_report(report, args.data), file=sys.stderr)
+    print(path)
+    return 0
+
+
+def openvino_int8_report(
+    f32: str | Path,
+    int8: str | Path,
+    data: str | Path | None = None,
+    runs: int = 30,
+    threads: int | None = None,
+    warmup: int = 5,
+) -> dict[str, float]:
+    """:func:`fruitnet.benchmark.int8.int8_report` for two OpenVINO IRs (same keys): INT8's
+    speed-up over the f32 IR, timed side by side on the letterboxed test frame, and with ``data``
+    the mAP of both from the validator."""
+    import os
+
+    import numpy as np
+    import torch
+
+    from fruitnet.benchmark.timing import frame_blob, time_side_by_side
+    from fruitnet.evaluation.validator import validate
+    from fruitnet.inference.openvino_runtime import OvModule
+
+    threads = threads or os.cpu_count() or 1
+    modules = {"fp32": OvModule.from_path(f32, threads), "int8": OvModule.from_path(int8, threads)}
+    meta = modules["fp32"].metadata
+    h, w = int(meta["imgsz"][0]), int(meta["imgsz"][-1])
+    batch = int(meta.get("batch", 1))
+    x = torch.from_numpy(frame_blob((h, w), batch))
+    times = time_side_by_side({k: (lambda m=m: m(x)) for k, m in modules.items()}, runs, warmup)
+    out: dict[str, float] = {"threads": threads}
+    for name, samples in times.items():
+        out[f"{name}_ms"] = float(np.median(samples))
+        out[f"{name}_p90_ms"] = float(np.percentile(samples, 90))
+    out["speedup"] = out["fp32_ms"] / out["int8_ms"]
+    if data is not None:
+        for name, module in modules.items():
+            m = validate(module, data=str(data), imgsz=max(h, w), batch=batch)
+            for key in ("map50", "map50_95", "precision", "recall"):
+                out[f"{name}_{key}"] = float(m[key if key.startswith("map") else f"ul_{key}"])
+        out["map50_change_points"] = 100 * (out["int8_map50"] - out["fp32_map50"])
+    return out

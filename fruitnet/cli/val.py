@@ -29,13 +29,17 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         "--iou-type", default="bbox", choices=("bbox", "segm"), help="box or mask IoU (COCO segm)"
     )
     model = p.add_argument_group("checkpoint mode")
-    model.add_argument("--weights", metavar="W.pt", help="fruitnet checkpoint to validate")
+    model.add_argument("--weights", metavar="W.pt",
+                       help="fruitnet checkpoint, .onnx or OpenVINO IR to validate")  # fmt: skip
     model.add_argument("--data", help="data YAML (default: the checkpoint's, else the synthetic)")
     model.add_argument("--imgsz", type=int, help="input size (default: the training size)")
     model.add_argument("--batch", type=int, default=16)
     model.add_argument("--conf", type=float, help="confidence floor (default: train.val_conf)")
     model.add_argument("--iou", type=float, help="NMS IoU threshold (default: train.val_iou)")
     model.add_argument("--device", default="cpu")
+    model.add_argument(
+        "--half", action="store_true", help="bf16 on a CPU (fast with native bf16), fp16 on CUDA"
+    )
     model.add_argument("--split", default="val", choices=("val", "test"))
     model.add_argument("--plots", metavar="DIR", help="write PR/F1 curves and confusion matrix")
     p.add_argument("--json", action="store_true", help="print the metrics as JSON")
@@ -57,7 +61,7 @@ def _run_weights(args: argparse.Namespace) -> int:
 
     metrics = validate(
         args.weights, data=args.data, imgsz=args.imgsz, batch=args.batch, conf=args.conf,
-        iou=args.iou, device=args.device, split=args.split,
+        iou=args.iou, device=args.device, split=args.split, half=args.half,
     )  # fmt: skip
     if args.plots:
         from fruitnet.plots.metrics import plot_metrics

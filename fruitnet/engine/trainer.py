@@ -43,6 +43,7 @@ from fruitnet.engine.ema import ModelEMA, unwrap
 from fruitnet.engine.experiment import load_experiment
 from fruitnet.engine.final_plots import final_plots
 from fruitnet.engine.logger import ResultsCSV, describe, metric_columns, metrics_line, progress
+from fruitnet.engine.memory_format import choose_channels_last
 from fruitnet.engine.optim import Schedule, accumulation, build_optimizer
 from fruitnet.engine.trainer_state import (
     auto_workers,
@@ -61,6 +62,7 @@ from fruitnet.errors import ConfigError, TrainingError
 from fruitnet.evaluation.validator import Validator
 from fruitnet.models.builder import build_model
 from fruitnet.models.checkpoint import save_checkpoint
+from fruitnet.precision import as_float, resolve_precision
 
 Callback = Callable[["Trainer"], None]
 
@@ -129,10 +131,20 @@ class Trainer:
             for m in model.modules():
                 if isinstance(m, nn.modules.batchnorm._BatchNorm):
                     m.momentum = float(self.hyp["bn_momentum"])
-        self.channels_last = bool(self.hyp["channels_last"])
-        fmt = torch.channels_last if self.channels_last else torch.contiguous_format
-        model = model.to(self.device, memory_format=fmt)
         self.model_yaml = model.config()
+        self.precision = resolve_precision(self.hyp["amp"], self.device)
+        if self.precision.notice and self.main:
+            print(f"amp: {self.precision.notice}", file=sys.stderr)
+        model = model.to(self.device)
+        self.channels_last, self.format_reason = choose_channels_last(
+            self.hyp["channels_last"], model, imgsz=self.imgsz, batch=int(self.hyp["batch"]),
+            precision=self.precision, model_yaml=self.model_yaml,
+            threads=self.threads or torch.get_num_threads(),
+        )  # fmt: skip
+        if self.dist.enabled:  # every rank in rank 0's format (they would round differently)
+            self.channels_last = dist.broadcast_flag(self.channels_last)
+        fmt = torch.channels_last if self.channels_last else torch.contiguous_format
+        model = model.to(memory_format=fmt)
         overlap = bool(self.hyp["overlap_mask"])
         self.criterion = model.head.build_loss(
             {**self.hyp["loss"], "imgsz": self.imgsz, "overlap_mask": overlap}
@@ -155,7 +167,7 @@ class Trainer:
             loader = build_dataloader(val_set, batch * 2, workers // 2, shuffle=False, seed=seed)
             self.validator = Validator(
                 loader, data.names, self.device, self.hyp["val_conf"], self.hyp["val_iou"],
-                self.hyp["max_det"],
+                self.hyp["max_det"], self.precision,
             )  # fmt: skip
         reports = {"train": self.train_set.report}
         if self.validator is not None:
@@ -172,8 +184,7 @@ class Trainer:
         self.ema = (
             ModelEMA(model, self.hyp["ema_decay"], self.hyp["ema_tau"]) if self.hyp["ema"] else None
         )
-        self.amp = bool(self.hyp["amp"]) and self.device.type == "cuda"
-        self.scaler = torch.amp.GradScaler("cuda", enabled=self.amp)
+        self.scaler = torch.amp.GradScaler(self.device.type, enabled=self.precision.needs_scaler)
         self.model = dist.wrap(model, self.dist, self.device)
         self.start_epoch, self.best_fitness, self.best_epoch = 0, -1.0, -1
         self.epoch, self.stop, self.best_metrics = 0, False, {}
@@ -189,7 +200,8 @@ class Trainer:
             f"images at {self.imgsz}, batch {batch}x{self.dist.world_size}, "
             f"epochs {self.epochs}, {self.hyp['optimizer']} lr0 {self.hyp['lr0']}, "
             f"device {self.device}, {self.threads or torch.get_num_threads()} threads, "
-            f"{workers} workers"
+            f"{workers} workers, {self.precision}, "
+            f"{'channels_last' if self.channels_last else 'contiguous'} ({self.format_reason})"
         )
         self.csv: ResultsCSV | None = None  # opened by open_run()
 
@@ -240,7 +252,7 @@ class Trainer:
             "metrics": _scalars(metrics),
             "train_cfg": self.cfg,
             "optimizer": self.optimizer.state_dict() if full else None,
-            "scaler": self.scaler.state_dict() if full and self.amp else None,
+            "scaler": self.scaler.state_dict() if full and self.precision.needs_scaler else None,
             "rng": rng_state() if full else None,
         }
 
@@ -267,8 +279,10 @@ class Trainer:
             self.schedule.apply(self.optimizer, ni, epoch)
             x = to_model_input(batch["img"], self.device, self.channels_last)
             targets = batch["targets"].to(self.device)
-            with torch.autocast(self.device.type, enabled=self.amp):
-                loss, items = self.criterion(self.model(x), targets, **self._mask_targets(batch))
+            with self.precision.autocast():
+                pred = self.model(x)
+            # the loss (and the assigner in it) in fp32, whatever the forward ran in
+            loss, items = self.criterion(as_float(pred), targets, **self._mask_targets(batch))
             items = items.detach().float().cpu().numpy()
             if not (math.isfinite(float(loss.detach())) and np.isfinite(items).all()):
                 parts = ", ".join(f"{n}={v:.4g}" for n, v in zip(self.loss_names, items))

@@ -35,6 +35,7 @@ from fruitnet.evaluation.metrics import DetectionMetrics
 from fruitnet.models.checkpoint import load_checkpoint, model_from_checkpoint
 from fruitnet.ops.masks import process_masks
 from fruitnet.ops.nms import non_max_suppression
+from fruitnet.precision import Precision, as_float, half_precision, resolve_precision
 
 PLOT_IMAGES = 16
 
@@ -90,6 +91,9 @@ class Validator:
         conf: NMS confidence floor.
         iou: NMS IoU threshold.
         max_det: Detections kept per image.
+        precision: The forward pass's precision (:mod:`fruitnet.precision`): a
+            :class:`~fruitnet.precision.Precision`, or an ``amp`` request resolved for
+            ``device``; default fp32. Boxes are decoded and scored in fp32 in every mode.
 
     Raises:
         ConfigError: ``conf`` or ``iou`` not a number in ``[0, 1]``, ``max_det`` below 1.
@@ -103,10 +107,16 @@ class Validator:
         conf: float | None = None,
         iou: float | None = None,
         max_det: int | None = None,
+        precision: Precision | bool | str | None = None,
     ) -> None:
         self.dataloader = dataloader
         self.names = dict(names)
         self.device = torch.device(device)
+        self.precision = (
+            precision
+            if isinstance(precision, Precision)
+            else resolve_precision(precision, self.device)
+        )
         self.conf, self.iou, self.max_det = fill_defaults(
             "train", val_conf=conf, val_iou=iou, max_det=max_det
         )
@@ -126,7 +136,6 @@ class Validator:
         model.eval()
         head = model.head
         channels_last = next(model.parameters()).is_contiguous(memory_format=torch.channels_last)
-        amp = self.device.type == "cuda"
         self.metrics = new_metrics(self.names)
         self.plot_batch = None
         times, n_images, image_id = np.zeros(3), 0, 0
@@ -134,10 +143,10 @@ class Validator:
             t0 = time.perf_counter()
             x = to_model_input(batch["img"], self.device, channels_last)
             t1 = time.perf_counter()
-            with torch.autocast(self.device.type, enabled=amp):
+            with self.precision.autocast():
                 pred = model(x)
             t2 = time.perf_counter()
-            pred = _float(pred)
+            pred = as_float(pred)
             boxes, scores = head.split_decoded(pred)
             dets, anchors = non_max_suppression(
                 boxes, scores, self.conf, self.iou, self.max_det, multi_label=True,
@@ -195,16 +204,14 @@ class Validator:
         return {"pred_masks": pred}
 
 
-def _float(pred: Any) -> Any:
-    """Head outputs in float32 (a tensor or a tuple of tensors)."""
-    if isinstance(pred, (tuple, list)):
-        return type(pred)(p.float() for p in pred)
-    return pred.float()
-
-
 def _model_from(model_or_weights: nn.Module | str | Path, device: torch.device):
     if isinstance(model_or_weights, nn.Module):
         return model_or_weights, None
+    from fruitnet.inference import exported_format, load_exported
+
+    if exported_format(model_or_weights):  # .onnx / OpenVINO IR: its runtime, its input size
+        module = load_exported(model_or_weights).model
+        return module, {"imgsz": max(module.metadata["imgsz"])}
     ckpt = load_checkpoint(model_or_weights)
     return model_from_checkpoint(ckpt).fuse().to(device), ckpt
 
@@ -228,6 +235,7 @@ def validate(
     device: str = "cpu",
     workers: int = 0,
     split: str = "val",
+    half: bool = False,
 ) -> dict[str, Any]:
     """Validate a model or a checkpoint on a data YAML's split.
 
@@ -243,6 +251,8 @@ def validate(
         device: ``cpu``, ``cuda`` or an index such as ``0``.
         workers: Loader workers.
         split: ``val`` or ``test``.
+        half: Reduced precision: bf16 autocast on a CPU, fp16 on CUDA
+            (:func:`fruitnet.precision.half_precision`).
 
     Returns:
         The metrics dict (COCO-style ``map50_95``/``map50``, per class, Ultralytics-style
@@ -271,5 +281,6 @@ def validate(
     imgsz = check_imgsz(imgsz, stride, "imgsz")
     dataset = build_dataset(cfg, split, imgsz=imgsz, training=False, stride=stride)
     loader = build_dataloader(dataset, batch_size=batch, workers=workers, shuffle=False)
-    validator = Validator(loader, model.names, dev, conf, iou, max_det)
+    precision = half_precision(dev) if half else None
+    validator = Validator(loader, model.names, dev, conf, iou, max_det, precision)
     return validator.run(model.to(dev))

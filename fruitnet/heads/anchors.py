@@ -132,7 +132,7 @@ class AnchorDetect(Head):
             raw.append(p.view(b, self.na, self.no, h, w).permute(0, 1, 3, 4, 2).contiguous())
         if self.training:
             return raw
-        return self.decode(raw)
+        return self.decode_fp32(raw)
 
     def decode(self, raw: list[torch.Tensor]) -> torch.Tensor:
         """Decode train-mode outputs ``[B, na, H_i, W_i, no]`` into ``[B, na·ΣHW, 5 + nc]``."""

@@ -35,6 +35,8 @@ from typing import Any, ClassVar
 import torch
 import torch.nn as nn
 
+from fruitnet.precision import as_float, tensors_of
+
 
 def is_exporting() -> bool:
     """True while tracing / exporting / compiling: shape caches must then be rebuilt in-graph."""
@@ -90,6 +92,16 @@ class Head(nn.Module, abc.ABC):
     @abc.abstractmethod
     def decode(self, raw: list[torch.Tensor]) -> torch.Tensor:
         """Train-mode outputs → decoded predictions (what eval mode returns)."""
+
+    def decode_fp32(self, outputs: Any) -> Any:
+        """:meth:`decode` in fp32: a reduced-precision forward's (bf16/fp16 autocast) raw maps
+        are upcast and autocast is off while boxes are decoded (bf16's 8 mantissa bits would
+        cost 2-4 px at 640 px). A no-op wrapper for fp32 outputs."""
+        tensors = tensors_of(outputs)
+        if is_exporting() or all(t.dtype == torch.float32 for t in tensors):
+            return self.decode(outputs)
+        with torch.autocast(tensors[0].device.type, enabled=False):
+            return self.decode(as_float(outputs))
 
     @abc.abstractmethod
     def build_loss(self, hyp: dict[str, Any] | None = None) -> nn.Module:

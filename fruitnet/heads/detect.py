@@ -125,7 +125,7 @@ class Detect(Head):
         raw = [torch.cat((self.cv2[i](x[i]), self.cv3[i](x[i])), 1) for i in range(self.nl)]
         if self.training:
             return raw
-        return self.decode(raw)
+        return self.decode_fp32(raw)
 
     def decode(self, raw: list[torch.Tensor]) -> torch.Tensor:
         """Decode train-mode outputs ``[B, no, H_i, W_i]`` into ``[B, 4 + nc, A]``."""

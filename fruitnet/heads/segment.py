@@ -102,7 +102,7 @@ class Segment(Detect):
     def forward(self, x: list[torch.Tensor]) -> tuple[Any, torch.Tensor, torch.Tensor]:
         raw = [torch.cat((self.cv2[i](x[i]), self.cv3[i](x[i])), 1) for i in range(self.nl)]
         outputs = (raw, self.coefficients(x), self.proto(x[0]))
-        return outputs if self.training else self.decode(outputs)
+        return outputs if self.training else self.decode_fp32(outputs)
 
     def coefficients(self, x: list[torch.Tensor]) -> torch.Tensor:
         """Mask coefficients ``[B, nm · mask_count, A]`` (visible, then amodal)."""

@@ -13,26 +13,20 @@ exported with; ``conf`` given here only filters their rows further.
 Mask models (metadata ``mask_count`` > 0) have the outputs ``output0``, ``coeffs``, ``protos``
 (with in-graph NMS: rows ``[B, max_det, 6 + K]`` and ``protos``); the masks are assembled here at
 each image's original size by the predictor's own code (``Predictor.assemble_masks``), so they
-equal the torch predictor's.
+equal the torch predictor's. What does not depend on ONNX Runtime (metadata, the NMS-in-graph
+path, chunking a static-batch graph) is :mod:`fruitnet.inference.runtime_base`'s.
 """
 
 from __future__ import annotations
 
 import os
-from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
 import numpy as np
-import torch
-import torch.nn as nn
 
-from fruitnet.config import check_thresholds, fill_defaults
 from fruitnet.export.metadata import parse_metadata
-from fruitnet.heads.base import Head
-from fruitnet.heads.detect import Detect
-from fruitnet.inference.predictor import ImageInput, Predictor
-from fruitnet.structures.detections import Detections
+from fruitnet.inference.runtime_base import ExportedDetector, RuntimeModule
 
 
 def session_options(threads: int | None = None, spinning: bool = True) -> Any:
@@ -65,7 +59,7 @@ def ort_session(
                                 providers=providers or ["CPUExecutionProvider"])  # fmt: skip
 
 
-class OrtModule(nn.Module):
+class OrtModule(RuntimeModule):
     """An ONNX Runtime session behind the ``nn.Module`` call the predictor and validator use.
 
     ``forward(x)`` takes the float ``[B, 3, H, W]`` batch and returns ``output0`` as a tensor, or
@@ -73,21 +67,14 @@ class OrtModule(nn.Module):
     ``names``, ``stride`` and ``head`` come from the metadata: ``head`` is the head class that
     reads the graph's decoded output (:meth:`fruitnet.heads.base.Head.for_output_format`), or
     ``None`` for a graph that ends in NMS. So the predictor and
-    :class:`~fruitnet.evaluation.validator.Validator` run an exported model unchanged.
+    :class:`~fruitnet.evaluation.validator.Validator` run an exported model unchanged
+    (:class:`~fruitnet.inference.runtime_base.RuntimeModule`).
     """
 
-    def __init__(self, session: Any, metadata: dict[str, Any]) -> None:
-        super().__init__()
-        self.session = session
-        self.names = dict(metadata["names"])
-        layout = str(metadata.get("head_output_format", Detect.output_format))
-        self.head = None if metadata["nms"] else Head.for_output_format(layout)
-        self.mask_count = int(metadata.get("mask_count", 0))
-        self.register_buffer(
-            "stride", torch.tensor(metadata.get("strides", [8, 16, 32]), dtype=torch.float32)
-        )
-        self._probe = nn.Parameter(torch.zeros(1), requires_grad=False)  # validator reads a param
+    def __init__(self, session: Any, metadata: dict[str, Any], where: str = "model") -> None:
         model_input = session.get_inputs()[0]
+        super().__init__(metadata, model_input.shape, where)
+        self.session = session
         self.input_name = model_input.name
         self.input_dtype = np.float16 if "float16" in model_input.type else np.float32
 
@@ -95,17 +82,18 @@ class OrtModule(nn.Module):
     def from_path(cls, path: str | os.PathLike, threads: int | None = None) -> OrtModule:
         """The module of an exported file (its metadata read from the file)."""
         session = ort_session(path, threads)
-        return cls(session, parse_metadata(dict(session.get_modelmeta().custom_metadata_map),
-                                           str(path)))  # fmt: skip
+        return cls(session, session_metadata(session, path), str(path))
 
-    def forward(self, x: torch.Tensor) -> torch.Tensor | tuple[torch.Tensor, ...]:
-        blob = x.detach().cpu().numpy().astype(self.input_dtype, copy=False)
-        outs = self.session.run(None, {self.input_name: np.ascontiguousarray(blob)})
-        outs = tuple(torch.from_numpy(np.asarray(o, dtype=np.float32)) for o in outs)
-        return outs[0] if len(outs) == 1 else outs
+    def run(self, blob: np.ndarray) -> list[np.ndarray]:
+        return self.session.run(None, {self.input_name: blob})
 
 
-class OnnxDetector(Predictor):
+def session_metadata(session: Any, path: str | os.PathLike) -> dict[str, Any]:
+    """The decoded fruitnet metadata of an ONNX Runtime session (:func:`parse_metadata`)."""
+    return parse_metadata(dict(session.get_modelmeta().custom_metadata_map), str(path))
+
+
+class OnnxDetector(ExportedDetector):
     """An exported detector behind the torch predictor's ``predict(image) -> Detections``.
 
     Args:
@@ -142,53 +130,14 @@ class OnnxDetector(Predictor):
         max_det: int | None = None,
         threads: int | None = None,
     ) -> None:
-        self.conf, self.iou, self.max_det = fill_defaults(
-            "predict", conf=conf, iou=iou, max_det=max_det
-        )
-        check_thresholds("predict", conf=self.conf, iou=self.iou, max_det=self.max_det)
+        self._set_thresholds(conf, iou, max_det)
         self.path = Path(path)
         if not self.path.is_file():
             raise FileNotFoundError(f"{self.path}: ONNX model not found")
         session = ort_session(self.path, threads, providers)
-        self.metadata = parse_metadata(dict(session.get_modelmeta().custom_metadata_map), str(path))
-        self.model = OrtModule(session, self.metadata)
-        self.device = torch.device("cpu")
-        self.names = dict(self.metadata["names"])
-        h, w = self.metadata["imgsz"][0], self.metadata["imgsz"][-1]
-        self._input_hw = (int(h), int(w))
-        self.imgsz = max(self._input_hw)
-        self.has_nms = bool(self.metadata["nms"])
-        self.head = self.model.head
-        self.mask_count = self.model.mask_count
-
-    @property
-    def input_hw(self) -> tuple[int, int]:
-        """The exported input ``(H, W)`` (may be non-square)."""
-        return self._input_hw
+        self._attach(OrtModule(session, session_metadata(session, path), str(path)))
 
     @property
     def session(self) -> Any:
         """The ONNX Runtime ``InferenceSession``."""
         return self.model.session
-
-    def predict_batch(self, images: Sequence[ImageInput], bgr: bool = True) -> list[Detections]:
-        """Detect objects in several images; see :meth:`Predictor.predict_batch`."""
-        if not self.has_nms:
-            return super().predict_batch(images, bgr=bgr)
-        rgb = [self._to_rgb(im, bgr) for im in images]
-        if not rgb:
-            return []
-        x, ratio_pads = self.preprocess(rgb)
-        rows, protos = self.model(x), None
-        if self.mask_count:
-            rows, protos = rows
-        dets = [det[det[:, 4] > self.conf][: self.max_det] for det in rows]
-        return self.to_detections(rgb, dets, ratio_pads, protos)
-
-    def __repr__(self) -> str:
-        kind = "NMS in graph" if self.has_nms else self.head.output_format
-        if self.mask_count:
-            kind += f", {self.mask_count} mask(s)"
-        return (
-            f"OnnxDetector({self.path.name}, imgsz={self.input_hw}, nc={len(self.names)}, {kind})"
-        )

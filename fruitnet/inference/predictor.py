@@ -27,6 +27,7 @@ from fruitnet.models.checkpoint import load_checkpoint, model_from_checkpoint
 from fruitnet.ops.boxes import amodal_region
 from fruitnet.ops.masks import process_masks
 from fruitnet.ops.nms import non_max_suppression
+from fruitnet.precision import Precision, as_float, half_precision, resolve_precision
 from fruitnet.structures.detections import Detections
 
 ImageInput = Union[str, os.PathLike, np.ndarray]  # noqa: UP007 (a runtime alias)
@@ -42,9 +43,17 @@ class Predictor:
         conf: Minimum score of kept detections.
         iou: NMS IoU threshold.
         max_det: Detections kept per image.
+        half: Reduced precision: bf16 autocast on a CPU (fast only where the CPU has native
+            bf16, :func:`fruitnet.precision.native_bf16`; a one-line notice otherwise), fp16
+            autocast on CUDA. Boxes and scores are decoded in fp32 either way.
+        channels_last: Run the network in channels-last memory format (faster on some CPUs;
+            ``benchmarks/torch_speed.py`` measures it).
+        compile: Wrap the network in ``torch.compile`` (the first image pays the compile
+            time, tens of seconds on a small CPU).
 
     Attributes:
         names: Class id → name.
+        precision: The resolved :class:`~fruitnet.precision.Precision` of the forward pass.
         mask_count: Masks per instance of the model's head (0 boxes only, 1 visible, 2 visible
             and amodal); with masks, :class:`Detections` carry them at the original size.
 
@@ -54,6 +63,11 @@ class Predictor:
             is rounded up, with a notice on stderr).
     """
 
+    #: Defaults for runtimes that subclass the predictor without its constructor (ONNX, ...).
+    precision: Precision = Precision("fp32", "cpu")
+    channels_last: bool = False
+    _compiled: nn.Module | None = None
+
     def __init__(
         self,
         model: nn.Module,
@@ -62,6 +76,10 @@ class Predictor:
         conf: float | None = None,
         iou: float | None = None,
         max_det: int | None = None,
+        *,
+        half: bool = False,
+        channels_last: bool = False,
+        compile: bool = False,
     ) -> None:
         self.conf, self.iou, self.max_det = fill_defaults(
             "predict", conf=conf, iou=iou, max_det=max_det
@@ -69,7 +87,11 @@ class Predictor:
         check_thresholds("predict", conf=self.conf, iou=self.iou, max_det=self.max_det)
         self.imgsz = check_imgsz(_integer(imgsz), int(model.stride.max()), "imgsz")
         self.device = resolve_device(device)
-        self.model = model.eval().to(self.device)
+        self.precision = half_precision(self.device) if half else resolve_precision(False, "cpu")
+        self.channels_last = bool(channels_last)
+        fmt = torch.channels_last if self.channels_last else torch.contiguous_format
+        self.model = model.eval().to(self.device, memory_format=fmt)
+        self._compiled = torch.compile(self.model) if compile else None
         self.names = dict(model.names)
         self.head = model.head
         self.mask_count = int(getattr(model.head, "mask_count", 0))
@@ -106,7 +128,15 @@ class Predictor:
             batch.append(torch.from_numpy(np.ascontiguousarray(boxed.transpose(2, 0, 1))))
             ratio_pads.append(ratio_pad)
         x = torch.stack(batch).to(self.device).float().div_(255)
+        if self.channels_last:
+            x = x.contiguous(memory_format=torch.channels_last)
         return x, ratio_pads
+
+    def run_model(self, x: torch.Tensor) -> torch.Tensor | tuple:
+        """The network's forward pass on a preprocessed batch, in :attr:`precision` (the
+        compiled module when ``compile=True``)."""
+        with self.precision.autocast():
+            return (self._compiled or self.model)(x)
 
     @torch.inference_mode()
     def predict_batch(self, images: Sequence[ImageInput], bgr: bool = True) -> list[Detections]:
@@ -127,7 +157,7 @@ class Predictor:
         if not rgb:
             return []
         x, ratio_pads = self.preprocess(rgb)
-        pred = self.model(x)
+        pred = as_float(self.run_model(x))
         dets = self.postprocess(pred)
         return self.to_detections(rgb, dets, ratio_pads, self.protos(pred))
 
@@ -137,7 +167,7 @@ class Predictor:
         For a mask head (:attr:`mask_count` > 0) each kept row also carries its anchor's mask
         coefficients: ``[n, 6 + K]``, ``K = mask_count · nm`` (visible first, then amodal).
         """
-        pred = _to_float(pred)
+        pred = as_float(pred)
         boxes, scores = self.head.split_decoded(pred)
         if not self.mask_count:
             return non_max_suppression(boxes, scores, self.conf, self.iou, self.max_det)
@@ -151,7 +181,7 @@ class Predictor:
         """The mask prototypes ``[B, nm, Hp, Wp]`` of a mask head's output (else ``None``)."""
         if not self.mask_count:
             return None
-        return self.head.split_masks(_to_float(pred))[1]
+        return self.head.split_masks(as_float(pred))[1]
 
     def assemble_masks(
         self, det: torch.Tensor, protos: torch.Tensor, image_shape: tuple[int, int], ratio_pad
@@ -211,13 +241,6 @@ class Predictor:
     __call__ = predict
 
 
-def _to_float(pred: torch.Tensor | tuple) -> torch.Tensor | tuple:
-    """A head's eval output (a tensor, or a mask head's tuple of tensors) in float32."""
-    if isinstance(pred, (tuple, list)):
-        return type(pred)(p.float() for p in pred)
-    return pred.float()
-
-
 def _integer(value: object) -> object:
     """``value`` as an ``int`` when it is an integer of another type (numpy), else unchanged."""
     if isinstance(value, numbers.Integral) and not isinstance(value, bool):
@@ -232,6 +255,7 @@ def load(
     iou: float | None = None,
     imgsz: int | None = None,
     max_det: int | None = None,
+    **options: bool,
 ) -> Predictor:
     """Load a fruitnet checkpoint (EMA weights, fused) as a :class:`Predictor`.
 
@@ -242,6 +266,7 @@ def load(
         iou: NMS IoU threshold.
         imgsz: Network input size; default: the size it was trained at.
         max_det: Detections kept per image.
+        **options: The predictor's keyword options ``half``, ``channels_last``, ``compile``.
 
     Raises:
         CheckpointError: The file is not a fruitnet checkpoint.
@@ -253,4 +278,4 @@ def load(
     ckpt = load_checkpoint(weights)
     model = model_from_checkpoint(ckpt).fuse()
     size = int(ckpt.get("imgsz") or 640) if imgsz is None else imgsz
-    return Predictor(model, size, device, conf, iou, max_det)
+    return Predictor(model, size, device, conf, iou, max_det, **options)

@@ -95,3 +95,25 @@ def test_side_by_side_timing_alternates_blocks_and_reverses_order():
 def test_duplicate_model_names_are_rejected():
     with pytest.raises(ValueError, match="duplicate model names"):
         benchmark_models(["yolov8n.yaml", "yolov8n.yaml"], runtimes=("torch",), runs=1)
+
+
+def test_torch_precision_and_memory_format_rows(tmp_path):
+    """The torch variants run through the predictor's own options (the timed call is
+    ``Predictor.run_model``): channels-last input, bf16 autocast with an fp32 decode."""
+    from fruitnet.benchmark import speed
+
+    tiny = tmp_path / "tiny.yaml"
+    tiny.write_text(TINY)
+    runtimes = ("torch", "torch-cl", "torch-bf16", "torch-bf16-cl")
+    rows = benchmark_models([str(tiny)], imgsz=64, runs=2, warmup=0, threads=1,
+                            runtimes=runtimes, image=sample_frame((90, 160)))  # fmt: skip
+    assert [r.runtime for r in rows] == list(runtimes)
+    assert all(r.infer_ms > 0 for r in rows)
+    model = fruitnet.build_model(tiny)
+    ctx = speed.BuildContext(imgsz=64, batch=1, threads=1, conf=0.25, iou=0.7, tmp=tmp_path)
+    built = {}
+    for name in runtimes:
+        runner = speed.RUNTIME_BUILDERS[name]("tiny", model, ctx)
+        built[name] = (runner.precision.name, runner.channels_last)
+    assert built == {"torch": ("fp32", False), "torch-cl": ("fp32", True),
+                     "torch-bf16": ("bf16", False), "torch-bf16-cl": ("bf16", True)}  # fmt: skip
