@@ -1,16 +1,18 @@
 """Running an ablation: every variant × seed trained, measured and tabulated, or one command
 per trial for a scheduler (``--dry-run``).
 
-Trials run one after another or in a process pool (``jobs``); finished trials are skipped on a
-re-run unless the settings they depend on changed (an error, not a silent reuse). The tables
-(``results.md``, ``results.csv``, :mod:`fruitnet.ablation.table`) are rewritten as each trial
-finishes. The YAML format is described in :mod:`fruitnet.ablation.spec`.
+Trials run one after another, in a local process pool (``jobs``) or as Ray tasks
+(``backend="ray"``, :mod:`fruitnet.ablation.backends`), always through :func:`run_trial` with the
+same threads per trial; a trial that raises is retried once, and if it fails again it is
+reported in the table while the others go on. Finished trials are skipped on a re-run unless the
+settings they depend on changed (an error, not a silent reuse). The tables (``results.md``,
+``results.csv``, :mod:`fruitnet.ablation.table`) are rewritten as each trial finishes. The YAML
+format is described in :mod:`fruitnet.ablation.spec`.
 """
 
 from __future__ import annotations
 
 import json
-import os
 import shlex
 import sys
 from collections.abc import Callable, Mapping, Sequence
@@ -19,6 +21,7 @@ from typing import Any
 
 import yaml
 
+from fruitnet.ablation.backends import Backend, make_backend
 from fruitnet.ablation.spec import Variant, expand, load_ablation
 from fruitnet.ablation.table import write_tables
 from fruitnet.ablation.trial import (
@@ -27,10 +30,12 @@ from fruitnet.ablation.trial import (
     rebenchmark,
     result_path,
     run_trial,
+    stamp_settings,
     trial_overrides,
     trial_settings,
     write_trial_files,
 )
+from fruitnet.device import available_cores
 from fruitnet.errors import AblationError
 
 #: The ``fruitnet`` command as this interpreter runs it (a dry run's lines work without tools/).
@@ -38,18 +43,24 @@ CLI = (sys.executable, "-m", "fruitnet")
 
 
 def dry_run_commands(
-    spec: Mapping[str, Any], out: Path, seeds: Sequence[int], overrides: Sequence[str] = ()
-) -> list[str]:
-    """One self-contained shell line per trial: train, then evaluate + benchmark into the json."""
+    spec: Mapping[str, Any], out: Path, seeds: Sequence[int], overrides: Sequence[str] = (),
+    threads: int | None = None,
+) -> list[str]:  # fmt: skip
+    """One self-contained shell line per trial: train, then evaluate + benchmark into the json.
+
+    ``threads``: pin each trial's torch threads (``train.threads``; default: the trainer's).
+    """
     data = prepare_data(spec, out)
     sets = [x for o in overrides for x in ("--set", o)]
     lines = []
     for variant in expand(spec):
         experiment = write_trial_files(spec, variant, out, data)
         for seed in seeds:
-            train = [*CLI, "train", str(experiment), *trial_overrides(variant, seed)]
+            stamp_settings(spec, variant, seed, out)  # what the measuring step checks
+            train = [*CLI, "train", str(experiment), *trial_overrides(spec, variant, seed, threads)]
             measure = [*CLI, "ablate", spec["source"], "--out", str(out),
-                       "--trial", variant.name, "--seeds", str(seed), *sets]  # fmt: skip
+                       "--trial", variant.name, "--seeds", str(seed), *sets,
+                       *(["--cpus-per-trial", str(threads)] if threads else [])]  # fmt: skip
             lines.append(f"{shlex.join(train)} && {shlex.join(measure)}")
     return lines
 
@@ -63,23 +74,40 @@ def run_ablation(
     jobs: int = 1,
     only: str | None = None,
     overrides: Sequence[str] = (),
+    fraction: float | None = None,
     rebench: bool = False,
+    backend: str | Backend = "local",
+    address: str | None = None,
+    cpus_per_trial: int | None = None,
+    gpus_per_trial: float = 0,
     log: Callable[[str], None] = print,
 ) -> list[dict[str, Any]]:
-    """Run (or continue) an ablation; returns the finished trial results.
+    """Run (or continue) an ablation; returns the trial results (finished and failed).
 
     Args:
         path: Ablation YAML.
         out: Output folder (default ``runs/ablations/<name>``).
-        seeds: Seeds (default: the YAML's ``seeds``).
+        seeds: Seeds (default: the YAML's ``seeds``); every variant runs once per seed.
         train: False: complexity columns only (params, GFLOPs, weight MB), no training.
-        jobs: Trials run in parallel (separate processes; threads split between them).
+        jobs: Trials run at a time on this machine (processes, or Ray tasks on a local Ray).
         only: Run just this variant (name or slug).
         overrides: ``dotted.key=value`` changes of the YAML (``train.epochs=3``).
+        fraction: Train on this fraction of the training images (``fraction=F`` override;
+            :mod:`fruitnet.ablation.subset`).
         rebench: Re-measure the speed of every finished trial now, all side by side in one run
-            (inference timed in alternating blocks), and update their json.
+            (inference timed in alternating blocks, ``benchmark.repeats`` rounds), and update
+            their json.
+        backend: ``local`` (this process, or a pool of ``jobs`` processes), ``ray``, or a
+            :class:`~fruitnet.ablation.backends.Backend`.
+        address: Ray cluster to run on (default: a local Ray instance).
+        cpus_per_trial: Torch threads of each trial, and the CPUs a Ray task asks for (default:
+            this machine's cores // ``jobs``); the same in every backend, so a seed gives the
+            same numbers wherever its trial runs.
+        gpus_per_trial: GPUs a Ray task asks for.
         log: Progress messages.
     """
+    if fraction is not None:
+        overrides = [*overrides, f"fraction={fraction}"]
     spec = load_ablation(path, overrides)
     out = Path(out or Path("runs") / "ablations" / spec["name"])
     out.mkdir(parents=True, exist_ok=True)
@@ -92,10 +120,13 @@ def run_ablation(
         variants = [v for v in variants if only in (v.name, v.slug)]
         if not variants:
             raise AblationError(f"{spec['source']}: no variant named {only!r}")
+    cpus = cpus_per_trial or max(1, available_cores() // max(jobs, 1))
+    if isinstance(backend, str):
+        backend = make_backend(backend, jobs=jobs, address=address, cpus=cpus, gpus=gpus_per_trial)
     data = prepare_data(spec, out) if train else None
     todo, results = [], []
-    for variant in variants:
-        for seed in seeds if train else [None]:
+    for seed in seeds if train else [None]:  # seed-major: every variant has a row early
+        for variant in variants:
             done = result_path(out, variant, seed)
             if done.is_file():
                 result = json.loads(done.read_text())
@@ -105,12 +136,27 @@ def run_ablation(
                 log(f"skip {variant.name} seed {seed}: {done} exists")
             else:
                 todo.append((variant, seed))
-    threads = max(1, (os.cpu_count() or 1) // max(jobs, 1)) if jobs > 1 else None
-    for result in _run_all(spec, todo, out, data, threads, jobs, run_trial):
+    if todo:
+        log(
+            f"{len(todo)} trial{'s' * (len(todo) != 1)} on {backend.name}"
+            + (f" ({cpus} threads each)" if train else "")
+        )
+    threads = cpus if train else None  # complexity columns do not depend on the threads
+    tasks = [(spec, variant, seed, out, data, threads) for variant, seed in todo]
+    for outcome in backend.run(run_trial, tasks, log):
+        variant, seed = todo[outcome.index]
+        done = result_path(out, variant, seed)
+        if outcome.ok:
+            result = outcome.result
+            status = result.get("status", "done")
+            log(f"{status} {variant.name} seed {seed}: {result.get('error') or done}")
+        else:
+            result = {"variant": variant.name, "seed": seed, "levels": variant.levels,
+                      "status": "failed", "error": outcome.error,
+                      "attempts": outcome.attempts}  # fmt: skip
+            log(f"failed {variant.name} seed {seed} ({outcome.attempts} tries): {outcome.error}")
         results.append(result)
         write_tables(spec, variants, results, out)
-        done = result_path(out, _by_name(variants, result["variant"]), result["seed"])
-        log(f"{result.get('status', 'done')} {result['variant']} seed {result['seed']}: {done}")
     if rebench:
         done = [(r, result_path(out, _by_name(variants, r["variant"]), r["seed"]))
                 for r in results if r.get("status") == "done"]  # fmt: skip
@@ -123,17 +169,3 @@ def run_ablation(
 
 def _by_name(variants: list[Variant], name: str) -> Variant:
     return next(v for v in variants if v.name == name)
-
-
-def _run_all(spec, todo, out, data, threads, jobs, run_trial):
-    if jobs <= 1 or len(todo) <= 1:
-        for variant, seed in todo:
-            yield run_trial(spec, variant, seed, out, data, threads)
-        return
-    import multiprocessing as mp
-    from concurrent.futures import ProcessPoolExecutor, as_completed
-
-    with ProcessPoolExecutor(jobs, mp_context=mp.get_context("spawn")) as pool:
-        futures = [pool.submit(run_trial, spec, v, s, out, data, threads) for v, s in todo]
-        for future in as_completed(futures):
-            yield future.result()

@@ -8,8 +8,9 @@ variants, as a grid of ``factors`` or an explicit list of ``groups``::
     data: {synthetic: {kind: apple, train: 200, val: 50, imgsz: 320, seed: 0}}  # or a data YAML
     train: {epochs: 5, imgsz: 320, batch: 16}     # experiment train section (same for all)
     augment: {mosaic: 1.0}                        # experiment augment section (same for all)
-    seeds: [0]
-    benchmark: {imgsz: 640, runtime: torch, runs: 30}
+    seeds: [0]                                    # or --seeds 0,1,2: mean ± std, CI, paired test
+    fraction: 0.25                                # optional: a fixed subset of the train images
+    benchmark: {imgsz: 640, runtime: torch, runs: 30, repeats: 3}  # repeats: --rebench rounds
     patches:                                      # named lists of ablation_patch ops
       faster: [{replace: {layers: every C2f, module: C2fFaster}}]
       se: [{insert: {after: 9, row: [-1, 1, SE, [16]]}}]
@@ -21,9 +22,9 @@ Every trial (variant × seed) writes ``trials/<variant>/model.yaml`` + ``experim
 through :func:`fruitnet.engine.trainer.train`, is validated (overall and per class P, R, mAP50,
 mAP50-95, Ultralytics definitions) and benchmarked (params, GFLOPs, fp16 weight MB, FPS), and
 stores ``trials/<variant>/seed<k>.json``; finished trials are skipped on re-run, unless the
-settings they depend on (model, data, train, augment, seed) changed, which is an error, not a
-silent reuse. The table is rewritten (``results.md``, ``results.csv``) as each trial finishes;
-the Markdown renderer is :mod:`fruitnet.ablation.table`.
+settings they depend on (model, data, fraction, train, augment, seed) changed, which is an
+error, not a silent reuse. The table is rewritten (``results.md``, ``results.csv``) as each
+trial finishes; the Markdown renderer is :mod:`fruitnet.ablation.table`.
 """
 
 from __future__ import annotations
@@ -37,6 +38,7 @@ from pathlib import Path
 from typing import Any
 
 from fruitnet.ablation.patch import apply_patches
+from fruitnet.ablation.subset import check_fraction
 from fruitnet.config import apply_overrides, load_yaml, resolve_config
 from fruitnet.data.config import data_names
 from fruitnet.errors import AblationError, ConfigError
@@ -45,7 +47,7 @@ from fruitnet.models.builder import load_model_yaml
 #: What a variant slug (its folder name) keeps of its name; other runs become ``_``.
 _SLUG_UNSAFE = re.compile(r"[^A-Za-z0-9_.+-]+")
 SPEC_KEYS = {"name", "description", "model", "data", "train", "augment", "seeds", "benchmark",
-             "patches", "factors", "groups", "per_class", "reference"}  # fmt: skip
+             "patches", "factors", "groups", "per_class", "reference", "fraction"}  # fmt: skip
 LEVEL_MARKS = {"off": "×", "on": "✓"}
 
 
@@ -117,6 +119,8 @@ def load_ablation(path: str | Path, overrides: Sequence[str] = ()) -> dict[str, 
         )
     spec["name"] = check_folder_name(spec.get("name", path.stem), "name", where)
     spec.setdefault("seeds", [0])
+    if spec.get("fraction") is not None:
+        spec["fraction"] = check_fraction(spec["fraction"], where)
     spec["source"] = where
     names = {v.name for v in expand(spec)}  # validates factor levels, groups and patch names
     unknown_refs = set(spec.get("reference") or {}) - names

@@ -1,8 +1,9 @@
 """One ablation trial: train a variant with one seed, validate it, benchmark it, store the json.
 
-Runs in the ablation's process or in a worker process (``--jobs``); everything it needs is passed
-in, and its only output is ``trials/<variant>/seed<k>.json`` (``complexity.json`` without
-training), written atomically.
+Runs in the ablation's process, a worker process (``--jobs``) or a Ray task (``--backend ray``):
+the same function with the same arguments everywhere, so a seed gives the same numbers in every
+backend. Everything it needs is passed in, and its only output is
+``trials/<variant>/seed<k>.json`` (``complexity.json`` without training), written atomically.
 """
 
 from __future__ import annotations
@@ -15,11 +16,14 @@ from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import yaml
 
 from fruitnet.ablation.spec import Variant, class_names, variant_model_yaml
+from fruitnet.ablation.subset import subset_data
 from fruitnet.benchmark.speed import benchmark_models
 from fruitnet.data.config import resolve_data
+from fruitnet.device import torch_threads
 from fruitnet.engine.trainer import train
 from fruitnet.errors import AblationError, CheckpointError, TrainingError
 from fruitnet.evaluation.validator import validate
@@ -29,8 +33,13 @@ from fruitnet.models.complexity import FLOPS_CONVENTION, profile, weight_size_mb
 
 
 def prepare_data(spec: Mapping[str, Any], out: Path) -> str:
-    """The data YAML every variant uses; synthetic data is generated once under ``out/data``."""
-    return str(resolve_data(spec.get("data"), out / "data"))
+    """The data YAML every variant uses; synthetic data is generated once under ``out/data``.
+
+    With ``fraction`` it is the subset's YAML (:mod:`fruitnet.ablation.subset`).
+    """
+    data = resolve_data(spec.get("data"), out / "data")
+    fraction = spec.get("fraction")
+    return str(data if fraction is None else subset_data(data, fraction, out / "data"))
 
 
 def write_trial_files(spec: Mapping[str, Any], variant: Variant, out: Path, data: str) -> Path:
@@ -52,9 +61,23 @@ def write_trial_files(spec: Mapping[str, Any], variant: Variant, out: Path, data
     return path
 
 
-def trial_overrides(variant: Variant, seed: int, threads: int | None = None) -> list[str]:
-    """The per-trial ``key=value`` overrides (seed and run name)."""
+#: The memory format of trials whose YAML leaves ``train.channels_last`` at ``auto``.
+CHANNELS_LAST = True
+
+
+def trial_overrides(
+    spec: Mapping[str, Any], variant: Variant, seed: int, threads: int | None = None
+) -> list[str]:
+    """The per-trial ``key=value`` overrides: seed, run name, torch threads, memory format.
+
+    ``train.channels_last: auto`` (the default) would time both formats in each trial and keep
+    the faster; the formats round differently and two trials probing at once can decide
+    differently, so an ablation trains channels-last unless its YAML sets the format: the same
+    seed gives the same numbers in every backend and on every re-run.
+    """
     out = [f"train.seed={seed}", f"train.name={variant.slug}-s{seed}"]
+    if not isinstance((spec.get("train") or {}).get("channels_last"), bool):
+        out.append(f"train.channels_last={str(CHANNELS_LAST).lower()}")
     return out + ([f"train.threads={threads}"] if threads else [])
 
 
@@ -63,11 +86,32 @@ def result_path(out: Path, variant: Variant, seed: int | None) -> Path:
     return out / "trials" / variant.slug / name
 
 
-BENCH_DEFAULTS = {"imgsz": 640, "runtime": "torch", "runs": 30, "warmup": 5}
+def stamp_path(out: Path, variant: Variant, seed: int) -> Path:
+    """Where the settings a trial's training run was started with are kept."""
+    return result_path(out, variant, seed).with_suffix(".settings.json")
+
+
+def stamp_settings(spec: dict[str, Any], variant: Variant, seed: int, out: Path) -> None:
+    """Record the settings a trial's training is (about to be) started with (a dry run's
+    training commands, or :func:`run_trial`); a stamp of other settings is an error."""
+    stamp, settings = stamp_path(out, variant, seed), trial_settings(spec, variant, seed)
+    if stamp.is_file():
+        check_settings(json.loads(stamp.read_text()), settings, stamp, spec.get("source"))
+    else:
+        write_json(stamp, settings)
+
+
+#: ``repeats``: rounds of the side-by-side timing of ``--rebench`` (the FPS spread).
+BENCH_DEFAULTS = {"imgsz": 640, "runtime": "torch", "runs": 30, "warmup": 5, "repeats": 3}
 
 
 def bench_settings(spec: dict[str, Any]) -> dict[str, Any]:
     out = {**BENCH_DEFAULTS, **(spec.get("benchmark") or {})}
+    repeats = out["repeats"]
+    if isinstance(repeats, bool) or not isinstance(repeats, int) or repeats < 1:
+        raise AblationError(
+            f"{spec.get('source')}: benchmark.repeats must be a positive integer, got {repeats!r}"
+        )
     runtime = out["runtime"]
     out["runtimes"] = tuple(runtime.split(",")) if isinstance(runtime, str) else tuple(runtime)
     return out
@@ -93,15 +137,17 @@ def trial_settings(spec: dict[str, Any], variant: Variant, seed: int | None) -> 
     """What a trial's numbers depend on; a stored trial is reused only if these are unchanged.
 
     The model enters as a digest of the variant's layer YAML; the benchmark settings are left out
-    (speed is re-measured with ``--rebench``).
+    (speed is re-measured with ``--rebench``); ``fraction`` only when a subset is used (so trials
+    made before it existed still match a full run).
     """
     model = json.dumps(variant_model_yaml(spec, variant), sort_keys=True, default=str)
     out: dict[str, Any] = {"model": hashlib.sha256(model.encode()).hexdigest()[:16],
                            "classes": class_names(spec)}  # fmt: skip
     if seed is None:
         return {**out, "gflops_imgsz": bench_settings(spec)["imgsz"]}
-    return {**out, "data": spec.get("data"), "train": spec.get("train") or {},
-            "augment": spec.get("augment") or {}, "seed": seed}  # fmt: skip
+    out = {**out, "data": spec.get("data"), "train": spec.get("train") or {},
+           "augment": spec.get("augment") or {}, "seed": seed}  # fmt: skip
+    return out if spec.get("fraction") is None else {**out, "fraction": spec["fraction"]}
 
 
 def check_settings(stored: dict[str, Any] | None, current: dict[str, Any], path: Path,
@@ -149,7 +195,8 @@ def _trained(run_dir: Path, epochs: int) -> bool:
         return False
 
 
-def _write_json(path: Path, data: dict[str, Any]) -> None:
+def write_json(path: Path, data: dict[str, Any]) -> None:
+    """Write ``data`` to ``path`` atomically (a reader never sees half a file)."""
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_suffix(".json.tmp")
     tmp.write_text(json.dumps(data, indent=1, ensure_ascii=False))
@@ -185,16 +232,25 @@ def measure_speed(
 def rebenchmark(spec: dict[str, Any], trials: list[tuple[dict[str, Any], Path]]) -> None:
     """Re-measure finished trials side by side in one run and rewrite their json (``--rebench``).
 
+    Every trial is timed in each of ``benchmark.repeats`` rounds; its ``speed`` keeps the mean
+    ``fps`` and ``infer_ms`` and the ``fps_rounds`` they come from.
+
     Args:
         trials: ``(result, json path)`` of each finished trial.
     """
     if not trials:
         return
     names = [f"{r['variant']} s{r['seed']}" for r, _ in trials]
-    speeds = measure_speed(spec, [r["weights"] for r, _ in trials], names)
-    for (result, path), speed in zip(trials, speeds):
-        result["speed"] = speed
-        _write_json(path, result)
+    weights = [r["weights"] for r, _ in trials]
+    rounds = [measure_speed(spec, weights, names) for _ in range(bench_settings(spec)["repeats"])]
+    for i, (result, path) in enumerate(trials):
+        mine = [speeds[i] for speeds in rounds]
+        result["speed"] = {rt: {**mine[0][rt],
+                                "fps": float(np.mean([s[rt]["fps"] for s in mine])),
+                                "infer_ms": float(np.mean([s[rt]["infer_ms"] for s in mine])),
+                                "fps_rounds": [s[rt]["fps"] for s in mine]}
+                           for rt in mine[0]}  # fmt: skip
+        write_json(path, result)
 
 
 def run_trial(
@@ -207,29 +263,36 @@ def run_trial(
 ) -> dict[str, Any]:
     """Train (unless already trained), validate and benchmark one variant; write its json.
 
-    With ``seed=None`` only the complexity columns are computed (``--no-train``).
+    With ``seed=None`` only the complexity columns are computed (``--no-train``). ``threads``:
+    torch compute threads for the whole trial (training, validation, timing), whatever process
+    or backend runs it (``None``: the trainer's choice).
     """
+    with torch_threads(threads):
+        return _run_trial(spec, variant, seed, out, data, threads)
+
+
+def _run_trial(spec, variant, seed, out, data, threads) -> dict[str, Any]:
     settings = trial_settings(spec, variant, seed)
     result: dict[str, Any] = {
         "variant": variant.name, "seed": seed, "levels": variant.levels,
         "patches": variant.patches, "settings": settings, **complexity(spec, variant),
     }  # fmt: skip
     if seed is None:
-        _write_json(result_path(out, variant, None), result)
+        write_json(result_path(out, variant, None), result)
         return result
     experiment = write_trial_files(spec, variant, out, data)
     hyp = spec.get("train") or {}
     run_dir = out / "runs" / f"{variant.slug}-s{seed}"
     start = time.time()
-    stamp = result_path(out, variant, seed).with_suffix(".settings.json")
+    stamp = stamp_path(out, variant, seed)
     if _trained(run_dir, int(hyp.get("epochs", 30))):
         check_settings(json.loads(stamp.read_text()) if stamp.is_file() else None, settings,
                        run_dir, spec.get("source"))  # fmt: skip
     else:
-        _write_json(stamp, settings)
+        write_json(stamp, settings)
         try:
-            trained = train(str(experiment), trial_overrides(variant, seed, threads))
-        except TrainingError as err:
+            trained = train(str(experiment), trial_overrides(spec, variant, seed, threads))
+        except TrainingError as err:  # a non-finite loss: the same seed fails again, no retry
             result.update(status="failed", error=str(err))
             return result  # not written: a re-run tries again
         run_dir = trained.run_dir
@@ -239,9 +302,10 @@ def run_trial(
         status="done",
         run_dir=str(run_dir),
         weights=str(best),
+        threads=threads,
         seconds=round(time.time() - start, 1),
         **summarize_metrics(metrics),
         speed=measure_speed(spec, best, variant.name, threads),
     )
-    _write_json(result_path(out, variant, seed), result)
+    write_json(result_path(out, variant, seed), result)
     return result

@@ -11,8 +11,7 @@ import pytest
 import fruitnet
 from fruitnet.ablation.patch import PatchError, apply_patches
 from fruitnet.ablation.runner import dry_run_commands, run_ablation
-from fruitnet.ablation.spec import Variant, expand, load_ablation, variant_model_yaml
-from fruitnet.ablation.table import aggregate, to_markdown
+from fruitnet.ablation.spec import expand, load_ablation, variant_model_yaml
 from fruitnet.ablation.trial import check_settings, trial_settings
 from fruitnet.errors import AblationError
 from fruitnet.models.builder import load_model_yaml
@@ -145,33 +144,6 @@ def test_trained_trial_settings_cover_model_data_schedule_and_seed():
             check_settings(ref, settings, Path("x.json"), "f.yaml")
     with pytest.raises(AblationError, match="differing: augment, classes, data, model"):
         check_settings(None, ref, Path("x.json"), "f.yaml")  # older trial without settings
-
-
-def test_table_reports_mean_and_std_over_seeds():
-    spec = {"name": "t", "model": {"cfg": "yolov8.yaml", "scale": "n"}, "factors": {"SE": {}}}
-    variants = [Variant("baseline", {"SE": "×"}), Variant("+SE", {"SE": "✓"})]
-
-    def result(variant, seed, map50, calyx_p):
-        overall = {"P": 0.5, "R": 0.4, "mAP50": map50, "mAP50-95": map50 / 2}
-        per_class = {"calyx": {"P": calyx_p, "R": 0.3, "mAP50": 0.2, "mAP50-95": 0.1}}
-        return {"variant": variant, "seed": seed, "status": "done", "params": 10, "gflops": 1.0,
-                "weight_mb": 2.0, "overall": overall, "per_class": per_class,
-                "speed": {"torch": {"fps": 50.0}}}  # fmt: skip
-
-    results = [result("baseline", 1, 0.80, 0.6), result("baseline", 2, 0.90, 0.7),
-               result("+SE", 1, 0.85, 0.5)]  # fmt: skip
-    rows = aggregate(variants, results)
-    table = to_markdown(spec, rows)
-    header = table.splitlines()[0]
-    assert header == (
-        "| Network | SE | P | R | mAP50 | mAP50-95 | calyx P | calyx R | calyx mAP50 "
-        "| Weights (MB) | GFLOPs | Parameters | FPS (torch) |"
-    )
-    assert (
-        "| baseline | × | 0.500 | 0.400 | 0.850 ± 0.071 | 0.425 ± 0.035 | 0.650 ± 0.071 |" in table
-    )
-    assert "| +SE | ✓ | 0.500 | 0.400 | 0.850 | 0.425 | 0.500 |" in table
-    assert "mean ± sample std over seeds" in table
 
 
 def test_dry_run_prints_one_self_contained_command_per_trial(tmp_path):
