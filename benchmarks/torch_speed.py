@@ -7,7 +7,8 @@ mode alike: the network call only (pre/post-processing are the same code for eve
 * ``eager``: the model as built (Conv + BN separate); ``fused``: BN folded into the convs (what
   :class:`~fruitnet.inference.predictor.Predictor` runs);
 * ``+cl``: channels-last memory format; ``bf16``: bf16 autocast (:mod:`fruitnet.precision`;
-  only fast on a CPU with native bf16, which the header reports);
+  only fast on a CPU with native bf16, which the header reports; without it the bf16 rows are
+  timed apart for ``--emulated-runs`` runs: seconds per call would take the run for hours);
 * ``compile``: ``torch.compile`` of the fused model (``--compile``; its compile time is printed);
 * ``ort fp32``: the same fused model exported to ONNX in ONNX Runtime, the reference row; the
   last column is each mode's median over ORT's.
@@ -51,6 +52,8 @@ def modes(model, blob, threads: int, compile_: bool, tmp: Path) -> tuple[dict, l
         "torch eager fp32": functools.partial(run, model.eval(), x),
         "torch fused fp32": functools.partial(run, fused, x),
         "torch fused fp32 +cl": functools.partial(run, fused_cl, xl),
+    }
+    bf16_fns = {
         "torch fused bf16": functools.partial(run, fused, x, bf16),
         "torch fused bf16 +cl": functools.partial(run, fused_cl, xl, bf16),
     }
@@ -66,7 +69,7 @@ def modes(model, blob, threads: int, compile_: bool, tmp: Path) -> tuple[dict, l
     session = ort.InferenceSession(str(path), sess_options=session_options(threads, False),
                                    providers=["CPUExecutionProvider"])  # fmt: skip
     fns["ort fp32"] = functools.partial(session.run, None, {"images": blob})
-    return fns, notes
+    return fns, bf16_fns, notes
 
 
 def table(samples: dict[str, np.ndarray], size: int) -> str:
@@ -89,12 +92,18 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--warmup", type=int, default=10)
     p.add_argument("--threads", type=int, default=2)
     p.add_argument("--compile", action="store_true", help="add a torch.compile row")
+    p.add_argument(
+        "--emulated-runs",
+        type=int,
+        default=3,
+        help="runs of the bf16 rows where the CPU has no native bf16 (timed apart)",
+    )
     p.add_argument("--md", type=Path, help="also write the report here")
     args = p.parse_args(argv)
     import torch
 
     import fruitnet
-    from fruitnet.benchmark.timing import frame_blob, time_side_by_side
+    from fruitnet.benchmark.timing import frame_blob, time_side_by_side, timed
     from fruitnet.models.checkpoint import load_model
     from fruitnet.precision import cpu_flags, native_bf16
 
@@ -107,8 +116,16 @@ def main(argv: list[str] | None = None) -> int:
            f"(CPU flags: {' '.join(flags) or 'none read'})", ""]  # fmt: skip
     with tempfile.TemporaryDirectory() as tmp:
         for size in args.sizes:
-            fns, notes = modes(model, frame_blob(size), args.threads, args.compile, Path(tmp))
+            fns, bf16_fns, notes = modes(model, frame_blob(size), args.threads, args.compile,
+                                         Path(tmp))  # fmt: skip
+            if native_bf16():
+                fns.update(bf16_fns)
             samples = time_side_by_side(fns, args.runs, args.warmup)
+            if not native_bf16():  # emulated: seconds per call, a few runs of its own
+                for name, fn in bf16_fns.items():
+                    samples[f"{name} (emulated, {args.emulated_runs} runs)"] = timed(
+                        fn, args.emulated_runs, 1
+                    )
             out += [table(samples, size), *notes, ""]
     return publish("\n".join(out), args.md)
 

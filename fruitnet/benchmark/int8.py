@@ -1,21 +1,22 @@
 """INT8 against FP32 for one exported model: the speed-up and the change of mAP.
 
 Speed: median latency of alternating blocks of runs on a letterboxed 1280×720 frame
-(:func:`fruitnet.benchmark.timing.time_onnx_side_by_side`). Accuracy: COCO-style mAP50 /
-mAP50-95 of both graphs from the project's validator (conf 0.001, IoU 0.7) on a data YAML's val
-split.
+(:func:`fruitnet.benchmark.timing.time_side_by_side`), in ONNX Runtime or OpenVINO. Accuracy:
+COCO-style mAP50 / mAP50-95 of both graphs from the project's validator (conf 0.001, IoU 0.7) on
+a data YAML's val split.
 """
 
 from __future__ import annotations
 
+import functools
 import os
 from pathlib import Path
 
 import numpy as np
+import torch
 
-from fruitnet.benchmark.timing import frame_blob, time_onnx_side_by_side
+from fruitnet.benchmark.timing import frame_blob, time_side_by_side
 from fruitnet.evaluation.validator import validate
-from fruitnet.export.metadata import read_metadata
 from fruitnet.inference.onnx_runtime import OrtModule
 
 
@@ -26,21 +27,35 @@ def int8_report(
     runs: int = 30,
     threads: int | None = None,
     warmup: int = 5,
+    runtime: str = "onnx",
 ) -> dict[str, float]:
     """Speed-up of an INT8 model over its FP32 source, and its mAP change on ``data``'s val set
     (module docstring; accuracy only with ``data``).
+
+    Args:
+        runtime: ``onnx`` (two ``.onnx`` files, ONNX Runtime) or ``openvino`` (two IRs).
 
     Returns:
         ``fp32_ms``, ``int8_ms`` (medians), ``fp32_p90_ms``, ``int8_p90_ms``, ``speedup``,
         ``threads``; with ``data`` also ``{fp32,int8}_{map50,map50_95,precision,recall}`` and
         ``map50_change_points``.
     """
-    meta = read_metadata(fp32)
+    threads = threads or os.cpu_count() or 1
+    if runtime == "onnx":
+        load = OrtModule.from_path
+    elif runtime == "openvino":
+        from fruitnet.inference.openvino_runtime import OvModule
+
+        load = OvModule.from_path
+    else:
+        raise ValueError(f"int8_report: unknown runtime {runtime!r}; use onnx or openvino")
+    modules = {"fp32": load(fp32, threads), "int8": load(int8, threads)}
+    meta = modules["fp32"].metadata
     h, w = int(meta["imgsz"][0]), int(meta["imgsz"][-1])
     batch = int(meta.get("batch", 1))
-    threads = threads or os.cpu_count() or 1
-    paths = {"fp32": Path(fp32), "int8": Path(int8)}
-    times = time_onnx_side_by_side(paths, frame_blob((h, w), batch), runs, warmup, threads)
+    x = torch.from_numpy(frame_blob((h, w), batch))
+    times = time_side_by_side({k: functools.partial(m, x) for k, m in modules.items()}, runs,
+                              warmup)  # fmt: skip
     out: dict[str, float] = {}
     for name, samples in times.items():
         out[f"{name}_ms"] = float(np.median(samples))
@@ -48,9 +63,8 @@ def int8_report(
     out["speedup"] = out["fp32_ms"] / out["int8_ms"]
     out["threads"] = threads
     if data is not None:
-        for name, path in paths.items():
-            m = validate(OrtModule.from_path(path, threads), data=str(data), imgsz=max(h, w),
-                         batch=batch)  # fmt: skip
+        for name, module in modules.items():
+            m = validate(module, data=str(data), imgsz=max(h, w), batch=batch)
             for key, metric in (
                 ("map50", "map50"),
                 ("map50_95", "map50_95"),

@@ -95,54 +95,13 @@ def _run_openvino(args: argparse.Namespace, options: dict) -> int:
     precision = _precision(args)
     path = export_openvino(args.weights, out=args.out, precision=precision, **options)
     if precision == "int8":
-        from fruitnet.benchmark.int8 import format_int8_report
+        from fruitnet.benchmark.int8 import format_int8_report, int8_report
 
         float_options = {k: v for k, v in options.items() if k not in ("calib", "calib_images")}
         with tempfile.TemporaryDirectory(prefix="fruitnet-openvino-f32-") as tmp:
             f32 = export_openvino(args.weights, out=Path(tmp) / "f32_openvino_model",
                                   **float_options)  # fmt: skip
-            report = openvino_int8_report(f32, path, data=args.data)
+            report = int8_report(f32, path, data=args.data, runtime="openvino")
         print(format_int8_report(report, args.data), file=sys.stderr)
     print(path)
     return 0
-
-
-def openvino_int8_report(
-    f32: str | Path,
-    int8: str | Path,
-    data: str | Path | None = None,
-    runs: int = 30,
-    threads: int | None = None,
-    warmup: int = 5,
-) -> dict[str, float]:
-    """:func:`fruitnet.benchmark.int8.int8_report` for two OpenVINO IRs (same keys): INT8's
-    speed-up over the f32 IR, timed side by side on the letterboxed test frame, and with ``data``
-    the mAP of both from the validator."""
-    import os
-
-    import numpy as np
-    import torch
-
-    from fruitnet.benchmark.timing import frame_blob, time_side_by_side
-    from fruitnet.evaluation.validator import validate
-    from fruitnet.inference.openvino_runtime import OvModule
-
-    threads = threads or os.cpu_count() or 1
-    modules = {"fp32": OvModule.from_path(f32, threads), "int8": OvModule.from_path(int8, threads)}
-    meta = modules["fp32"].metadata
-    h, w = int(meta["imgsz"][0]), int(meta["imgsz"][-1])
-    batch = int(meta.get("batch", 1))
-    x = torch.from_numpy(frame_blob((h, w), batch))
-    times = time_side_by_side({k: (lambda m=m: m(x)) for k, m in modules.items()}, runs, warmup)
-    out: dict[str, float] = {"threads": threads}
-    for name, samples in times.items():
-        out[f"{name}_ms"] = float(np.median(samples))
-        out[f"{name}_p90_ms"] = float(np.percentile(samples, 90))
-    out["speedup"] = out["fp32_ms"] / out["int8_ms"]
-    if data is not None:
-        for name, module in modules.items():
-            m = validate(module, data=str(data), imgsz=max(h, w), batch=batch)
-            for key in ("map50", "map50_95", "precision", "recall"):
-                out[f"{name}_{key}"] = float(m[key if key.startswith("map") else f"ul_{key}"])
-        out["map50_change_points"] = 100 * (out["int8_map50"] - out["fp32_map50"])
-    return out
