@@ -136,11 +136,12 @@ class Trainer:
         if self.precision.notice and self.main:
             print(f"amp: {self.precision.notice}", file=sys.stderr)
         model = model.to(self.device)
-        self.channels_last, self.format_reason = choose_channels_last(
-            self.hyp["channels_last"], model, imgsz=self.imgsz, batch=int(self.hyp["batch"]),
-            precision=self.precision, model_yaml=self.model_yaml,
-            threads=self.threads or torch.get_num_threads(),
-        )  # fmt: skip
+        with torch_threads(self.threads):  # probed with the threads training will use
+            self.channels_last, self.format_reason = choose_channels_last(
+                self.hyp["channels_last"], model, imgsz=self.imgsz, batch=int(self.hyp["batch"]),
+                precision=self.precision, model_yaml=self.model_yaml,
+                threads=self.threads or torch.get_num_threads(),
+            )  # fmt: skip
         if self.dist.enabled:  # every rank in rank 0's format (they would round differently)
             self.channels_last = dist.broadcast_flag(self.channels_last)
         fmt = torch.channels_last if self.channels_last else torch.contiguous_format

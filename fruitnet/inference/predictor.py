@@ -136,7 +136,8 @@ class Predictor:
         """The network's forward pass on a preprocessed batch, in :attr:`precision` (the
         compiled module when ``compile=True``)."""
         with self.precision.autocast():
-            return (self._compiled or self.model)(x)
+            model = self._compiled if self._compiled is not None else self.model
+            return model(x)
 
     @torch.inference_mode()
     def predict_batch(self, images: Sequence[ImageInput], bgr: bool = True) -> list[Detections]:
