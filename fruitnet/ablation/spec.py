@@ -16,6 +16,8 @@ variants, as a grid of ``factors`` or an explicit list of ``groups``::
       se: [{insert: {after: 9, row: [-1, 1, SE, [16]]}}]
     factors: {C2f-FasterBlock: {off: [], on: [faster]}, SE: {off: [], on: [se]}}
     # or: groups: [{name: baseline, patches: []}, {name: +SE, patches: [se]}, ...]
+    # a group may name its own model (a model-zoo comparison such as seed 001's Table 7):
+    #     groups: [{name: yolov8n, model: {cfg: yolov8.yaml, scale: n}}, ...]
     per_class: true                               # per-class P, R, mAP50 columns
 
 Every trial (variant × seed) writes ``trials/<variant>/model.yaml`` + ``experiment.yaml``, trains
@@ -58,6 +60,8 @@ class Variant:
     name: str
     levels: dict[str, str]
     patches: list[dict[str, Any]] = field(default_factory=list)
+    #: The group's own base model ``{cfg, scale}``; ``None`` uses the spec's ``model``.
+    model: dict[str, Any] | None = None
 
     @property
     def slug(self) -> str:
@@ -191,29 +195,54 @@ def expand(spec: Mapping[str, Any]) -> list[Variant]:
         items = group.get("patches") or []
         used = {p for p in items if isinstance(p, str)}
         levels = {p: ("✓" if p in used else "×") for p in library}
+        unknown = set(group) - {"name", "patches", "model"}
+        if unknown:
+            raise AblationError(f"{spec['source']}: groups[{i}]: unknown keys {sorted(unknown)}; "
+                                "expected name, patches, model")  # fmt: skip
         variants.append(
-            Variant(str(group["name"]), levels, _resolve_patches(spec, items, group["name"]))
+            Variant(
+                str(group["name"]),
+                levels,
+                _resolve_patches(spec, items, group["name"]),
+                _group_model(spec, group.get("model"), i),
+            )
         )
     if len({v.slug for v in variants}) != len(variants):
         raise AblationError(f"{spec['source']}: group names must be distinct")
     return variants
 
 
-def base_model_yaml(spec: Mapping[str, Any]) -> dict[str, Any]:
-    """The base model's YAML mapping, with the spec's scale (or the one in its name) set."""
+def _group_model(spec: Mapping[str, Any], model: Any, i: int) -> dict[str, Any] | None:
+    if model is None:
+        return None
+    if isinstance(model, str):
+        model = {"cfg": model}
+    if not isinstance(model, Mapping) or "cfg" not in model or set(model) - {"cfg", "scale"}:
+        raise AblationError(f"{spec['source']}: groups[{i}].model must be {{cfg: NAME.yaml"
+                            f"[, scale: n]}}, got {model!r}")  # fmt: skip
+    return dict(model)
+
+
+def base_model_yaml(
+    spec: Mapping[str, Any], model: Mapping[str, Any] | None = None
+) -> dict[str, Any]:
+    """The base model's YAML mapping (``model`` or the spec's), with its scale (or the one in
+    its name) set."""
+    model = model or spec["model"]
     source = spec.get("source")
     base_dir = Path(source).parent if source else None
-    data, _, name_scale = load_model_yaml(spec["model"]["cfg"], base_dir)
+    data, _, name_scale = load_model_yaml(model["cfg"], base_dir)
     data.pop("yaml_file", None)
-    scale = spec["model"].get("scale") or name_scale
+    scale = model.get("scale") or name_scale
     if scale:
         data["scale"] = scale
     return data
 
 
 def variant_model_yaml(spec: Mapping[str, Any], variant: Variant) -> dict[str, Any]:
-    """The base model YAML with the variant's patches applied."""
-    return apply_patches(base_model_yaml(spec), variant.patches)
+    """The variant's base model YAML (its group's own model, else the spec's) with its
+    patches applied."""
+    return apply_patches(base_model_yaml(spec, variant.model), variant.patches)
 
 
 def class_names(spec: Mapping[str, Any]) -> list[str]:

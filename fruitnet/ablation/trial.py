@@ -48,9 +48,9 @@ def write_trial_files(spec: Mapping[str, Any], variant: Variant, out: Path, data
     folder.mkdir(parents=True, exist_ok=True)
     model_path = folder / "model.yaml"
     model_path.write_text(yaml.safe_dump(variant_model_yaml(spec, variant), sort_keys=False))
+    scale = (variant.model or spec["model"]).get("scale")
     experiment = {
-        "model": {"cfg": str(model_path.resolve()), **({"scale": spec["model"]["scale"]}
-                                                       if spec["model"].get("scale") else {})},
+        "model": {"cfg": str(model_path.resolve()), **({"scale": scale} if scale else {})},
         "data": data,
         "train": {**(spec.get("train") or {}), "project": str((out / "runs").resolve()),
                   "exist_ok": True},

@@ -7,6 +7,7 @@ import json
 from pathlib import Path
 
 import pytest
+import yaml
 
 import fruitnet
 from fruitnet.ablation.patch import PatchError, apply_patches
@@ -217,3 +218,32 @@ def test_parallel_trials_then_a_changed_schedule_is_refused(tmp_path):
     assert sum(m.startswith("re-benchmarked") for m in logs) == 4
     with pytest.raises(AblationError, match=r"seed0.json: .*differing: train\)"):
         run_ablation(ABLATIONS / "faster_se.yaml", tmp_path, overrides=[*tiny, "train.epochs=2"])
+
+
+def test_groups_may_compare_different_models(tmp_path):
+    zoo = tmp_path / "zoo.yaml"
+    zoo.write_text(
+        "name: zoo\nmodel: {cfg: yolov8.yaml, scale: n}\n"
+        "data: {synthetic: {kind: apple, train: 2, val: 1, imgsz: 64, seed: 0}}\n"
+        "groups:\n  - {name: yolov8n}\n  - {name: yolo11n, model: {cfg: yolo11.yaml, scale: n}}\n"
+        "  - {name: yolo11s+SE, model: yolo11s.yaml,"
+        " patches: [{insert: {after: 9, row: [-1, 1, SE, [16]]}}]}\n"
+    )
+    spec = load_ablation(zoo)
+    rows = run_ablation(zoo, tmp_path / "out", train=False, overrides=FAST)
+    params = {r["variant"]: r["params"] for r in rows}
+    expected = {
+        name: sum(p.numel() for p in fruitnet.build_model(variant_model_yaml(spec, v), nc=1)
+                  .parameters())
+        for name, v in ((v.name, v) for v in expand(spec))
+    }  # fmt: skip
+    assert params == expected
+    assert params["yolov8n"] == 3_011_043 and params["yolo11n"] == 2_590_035  # Ultralytics nc=1
+    assert params["yolo11s+SE"] > params["yolo11n"] * 3  # the s scale came from the file name
+    dry_run_commands(spec, tmp_path / "dry", seeds=[0])  # writes the trials' files
+    trial = yaml.safe_load((tmp_path / "dry" / "trials" / "yolo11n" / "model.yaml").read_text())
+    assert "scale: n" in (tmp_path / "dry" / "trials" / "yolo11n" / "experiment.yaml").read_text()
+    assert trial["scale"] == "n" and any(row[2] == "C3k2" for row in trial["backbone"])
+    zoo.write_text(zoo.read_text().replace("model: yolo11s.yaml", "model: {file: yolo11s.yaml}"))
+    with pytest.raises(AblationError, match=r"groups\[2\].model must be"):
+        load_ablation(zoo)
