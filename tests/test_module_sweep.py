@@ -75,14 +75,24 @@ EXAMPLES: dict[str, tuple[Example, ...]] = {
             raw_per_cell=3 * (5 + 2),
         ),
     ),
+    "BaseConv": (
+        Example((3, 2), out_channels=48, scale=0.5),
+        Example((3, 2, True), out_channels=48, scale=0.5),
+    ),
     "Bottleneck": (Example(out_channels=32), Example((False, 1, (1, 3)), out_channels=48)),
     "C2PSA": (Example((2,), channels=64, out_channels=64),),
     "C2f": (Example((2, True), out_channels=48),),
+    "C2fCIB": (
+        Example((2, True, True), out_channels=48),
+        Example((1, True), kwargs={"cib_scales": ["s"], "scale": "n"}, out_channels=32),
+    ),
     "C2fFaster": (Example((2,), out_channels=48),),
     "C3": (Example((2,), out_channels=48),),
     "C3k": (Example((2,), out_channels=48),),
     "C3k2": (Example((2, False, 0.25), out_channels=64), Example((1, True), out_channels=48)),
+    "CIB": (Example((True, 0.5, True), out_channels=32), Example((False,), out_channels=48)),
     "CBAM": (Example((8,)),),
+    "CSPLayer": (Example((2,), out_channels=48), Example((1, False, 0.5, True), out_channels=48)),
     "Concat": (Example((1,), channels=(16, 24)),),
     "Conv": (Example((3, 2), out_channels=48, scale=0.5),),
     "CoordAtt": (Example((8,)),),
@@ -105,8 +115,15 @@ EXAMPLES: dict[str, tuple[Example, ...]] = {
         Example(kwargs={"drop_path": 0.0}, out_channels=32),
         Example(channels=16, out_channels=32),
     ),
+    "Focus": (
+        Example((3,), out_channels=48, scale=0.5),
+        Example((1, 2), channels=3, out_channels=16, scale=0.25),
+    ),
     "Identity": (Example(),),
+    "PSA": (Example(channels=64, out_channels=64),),
     "Proto": (Example((16,), out_channels=8, scale=2.0),),
+    "RepVGGDW": (Example(out_channels=32),),
+    "SCDown": (Example((3, 2), out_channels=48, scale=0.5),),
     "SE": (Example((8,)),),
     "Segment": (
         Example(
@@ -126,11 +143,42 @@ EXAMPLES: dict[str, tuple[Example, ...]] = {
     ),
     "SPPF": (Example((5,), out_channels=48),),
     "Upsample": (Example((None, 2, "nearest"), scale=2.0),),
+    "YOLOXHead": (
+        Example(
+            (3, 16), channels=(16, 24, 32), eval_shape=lambda b, a: (b, a, 5 + 3), raw_per_cell=8
+        ),
+        Example(
+            (2, 24, True),
+            channels=(16, 24, 32),
+            eval_shape=lambda b, a: (b, a, 5 + 2),
+            raw_per_cell=7,
+        ),
+    ),
+    # v10Detect: max_det rows; 42 anchors here, so 128 rows hold every (anchor, class) pair
+    # followed by zero rows, and 10 rows are a true top-k. Training: both branches per level.
+    "v10Detect": (
+        Example(
+            (3, 10), channels=(16, 24, 32), eval_shape=lambda b, a: (b, 10, 6), raw_per_cell=134
+        ),
+        Example(
+            (2, 128), channels=(16, 24, 32), eval_shape=lambda b, a: (b, 128, 6), raw_per_cell=132
+        ),
+    ),
 }
+
+#: Registered parts that map images to vectors, not feature maps to feature maps: the direction
+#: model's parts (shapes, gradients and ONNX swept in tests/active/test_direction.py).
+SWEPT_ELSEWHERE = ("fruitnet.active.",)
+
+
+def swept_here(spec: registry.ModuleSpec) -> bool:
+    return not spec.cls.__module__.startswith(SWEPT_ELSEWHERE)
+
 
 CASES = [
     pytest.param(spec, example, id=f"{spec.name}-{i}")
     for spec in registry.specs()
+    if swept_here(spec)
     for i, example in enumerate(EXAMPLES.get(spec.name, (Example(),)))
 ]
 
@@ -187,7 +235,11 @@ def expected_shape(spec: registry.ModuleSpec, ex: Example, inputs: list) -> tupl
 
 
 def test_every_registered_module_has_an_example() -> None:
-    missing = [name for name in registry.list_modules() if name not in EXAMPLES]
+    missing = [
+        name
+        for name in registry.list_modules()
+        if name not in EXAMPLES and swept_here(registry.get(name))
+    ]
     assert not missing, f"add construction examples to EXAMPLES in {__file__} for: {missing}"
 
 

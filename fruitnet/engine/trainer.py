@@ -270,6 +270,8 @@ class Trainer:
         """One pass over the training loader; returns (mean loss items, images seen)."""
         self.model.train()
         self.train_set.set_epoch(epoch, self.epochs)
+        if hasattr(self.criterion, "set_epoch"):  # epoch-scheduled loss terms (YOLOX's L1)
+            self.criterion.set_epoch(epoch, self.epochs)
         nb = len(self.train_loader)
         sums, n_images, last_step = np.zeros(len(self.loss_names)), 0, epoch * nb - 1
         bar = progress(self.train_loader, nb, self.main)

@@ -1,8 +1,9 @@
 """Validation: run a detector over a validation loader and measure it with DetectionMetrics.
 
 Per batch: uint8 images → float ``/255`` → eval forward (decoded predictions) → NMS (conf 0.001,
-IoU 0.7, max_det 300: the validation settings of Ultralytics' ``default.yaml``) → boxes mapped
-back to original image pixels through each sample's ``ratio_pad`` →
+IoU 0.7, max_det 300: the validation settings of Ultralytics' ``default.yaml``; the rows of an
+NMS-free head, :attr:`fruitnet.heads.base.Head.nms_free`, are only cut at conf and max_det) →
+boxes mapped back to original image pixels through each sample's ``ratio_pad`` →
 :class:`~fruitnet.evaluation.metrics.DetectionMetrics`, fed with the ground truth in the same
 original pixels.
 
@@ -147,11 +148,15 @@ class Validator:
                 pred = model(x)
             t2 = time.perf_counter()
             pred = as_float(pred)
-            boxes, scores = head.split_decoded(pred)
-            dets, anchors = non_max_suppression(
-                boxes, scores, self.conf, self.iou, self.max_det, multi_label=True,
-                return_indices=True,
-            )  # fmt: skip
+            if head.nms_free:  # final rows already (Head.nms_free): no NMS
+                dets = [det[det[:, 4] > self.conf][: self.max_det] for det in pred]
+                anchors = None  # rows carry no anchor index (no mask head is NMS-free)
+            else:
+                boxes, scores = head.split_decoded(pred)
+                dets, anchors = non_max_suppression(
+                    boxes, scores, self.conf, self.iou, self.max_det, multi_label=True,
+                    return_indices=True,
+                )  # fmt: skip
             masks = head.split_masks(pred) if head.mask_count else None
             times += (t1 - t0, t2 - t1, time.perf_counter() - t2)
             targets = batch["targets"]

@@ -7,6 +7,9 @@ exporter (``torch.onnx.export(..., dynamo=False)``):
 * output ``output0``: the head's decoded predictions (``[B, 4 + nc, A]`` for anchor-free heads,
   ``[B, A, 5 + nc]`` for the YOLOv5 anchor head), or with ``nms=True`` the final detections
   ``[B, max_det, 6]`` = ``x1, y1, x2, y2, score, class`` (:mod:`fruitnet.export.nms_graph`);
+* an NMS-free head (``head.nms_free``, e.g. ``v10Detect``) outputs its own ``[B, max_det, 6]``
+  rows (``x1, y1, x2, y2, score, class``, top-k in the graph, no NonMaxSuppression); ``nms=True``
+  is ignored with a warning;
 * a mask head (``head.mask_count`` > 0, e.g. ``Segment``) adds two outputs: ``coeffs``
   ``[B, K, A]`` (``K = mask_count · nm`` mask coefficients per anchor, visible then amodal) and
   ``protos`` ``[B, nm, Hp, Wp]`` (the prototypes, stride 4); with ``nms=True`` the coefficients
@@ -41,7 +44,7 @@ import torch
 import torch.nn as nn
 
 from fruitnet.config import check_imgsz, check_thresholds, fill_defaults
-from fruitnet.errors import ConfigError, ExportError
+from fruitnet.errors import CheckpointError, ConfigError, ExportError
 from fruitnet.export.metadata import build_metadata, write_metadata
 from fruitnet.export.nms_graph import NMS_OUTPUT_FORMAT, NMSWrapper
 from fruitnet.export.quantize import convert_fp16, quantize_int8
@@ -72,7 +75,8 @@ def output_names(head: nn.Module, nms: bool) -> list[str]:
 def _dynamic_axes(head: nn.Module, nms: bool) -> dict[str, dict[int, str]]:
     """Dynamic batch/height/width of the input and the matching axes of every output."""
     axes = {INPUT_NAME: {0: "batch", 2: "height", 3: "width"},
-            OUTPUT_NAME: {0: "batch"} if nms else {0: "batch", head.anchor_axis: "anchors"},
+            OUTPUT_NAME: ({0: "batch"} if nms or head.nms_free
+                          else {0: "batch", head.anchor_axis: "anchors"}),
             COEFFS_NAME: {0: "batch", 2: "anchors"},
             PROTOS_NAME: {0: "batch", 2: "proto_height", 3: "proto_width"}}  # fmt: skip
     return {name: axes[name] for name in (INPUT_NAME, *output_names(head, nms))}
@@ -220,6 +224,13 @@ def export_onnx(
     """
     conf, iou, max_det = fill_defaults("predict", conf=conf, iou=iou, max_det=max_det)
     check_options(opset=opset, batch=batch, conf=conf, iou=iou, max_det=max_det)
+    if nms and model.head.nms_free:  # its graph already ends in the detections (top-k, no NMS)
+        warnings.warn(
+            f"{type(model.head).__name__} is NMS-free: nms=True is ignored (the graph "
+            "outputs its [B, max_det, 6] detections without an NMS)",
+            stacklevel=2,
+        )
+        nms = False
     stride = int(max(model.stride.tolist()))
     h, w = _imgsz_pair(imgsz, stride)
     out = check_output(out, create=True)
@@ -236,6 +247,8 @@ def export_onnx(
                              "nms": nms, "opset": opset, "source": source}  # fmt: skip
     if nms:
         extra.update(output_format=NMS_OUTPUT_FORMAT, conf=conf, iou=iou, max_det=max_det)
+    elif model.head.nms_free:
+        extra.update(max_det=int(model.head.max_det))
     try:
         with torch.no_grad(), warnings.catch_warnings():
             warnings.simplefilter("ignore")  # tracer warnings about shape-derived Python values
@@ -252,6 +265,15 @@ def export_onnx(
         raise
     os.replace(tmp, out)
     return out
+
+
+def _checkpoint_task(source: str | Path) -> str | None:
+    """The ``task`` entry of a checkpoint file (read safely), or ``None``."""
+    try:
+        data = torch.load(source, map_location="cpu", weights_only=True)
+    except Exception:  # noqa: BLE001 (only asked after load_model refused the file)
+        return None
+    return data.get("task") if isinstance(data, dict) else None
 
 
 def default_output(source: str | Path, suffix: str = "") -> Path:
@@ -320,7 +342,15 @@ def export(
                   int8=int8, calib_images=calib_images if int8 else None)  # fmt: skip
     suffix = "_int8" if int8 else ("_fp16" if half else "")
     out = check_output(out if out else default_output(source, suffix))
-    loaded = load_model(source, nc=nc)
+    try:
+        loaded = load_model(source, nc=nc)
+    except CheckpointError:
+        if _checkpoint_task(source) == "direction":  # its model_yaml is not a detector's
+            raise ExportError(
+                f"{source}: a direction-model checkpoint; export it with `fruitnet "
+                "export --weights` or fruitnet.active.direction_export"
+            ) from None
+        raise
     size = imgsz if imgsz is not None else (loaded.imgsz or 640)
     options = dict(imgsz=size, batch=batch, dynamic=dynamic, nms=nms, opset=opset, conf=conf,
                    iou=iou, max_det=max_det, source=str(source))  # fmt: skip

@@ -15,6 +15,10 @@ A head is the last layer of a :class:`~fruitnet.models.model.DetectionModel`:
   per-class scores for NMS. It is a class method: an exported graph (ONNX Runtime) carries only
   the layout name in its metadata, and :meth:`Head.for_output_format` finds the head class that
   reads it.
+* **NMS-free heads** — :attr:`Head.nms_free` (default ``False``) marks a head whose eval output
+  is already one row per object, ``[B, K, 6]`` = ``x1, y1, x2, y2, score, class`` best first
+  (YOLOv10's one-to-one branch): the predictor and the validator keep the rows whose score is
+  above ``conf`` (at most ``max_det``) instead of running NMS, and the exporter adds no NMS.
 * **export** — :meth:`Head.prepare_export` swaps training-time parts for export-friendly
   equivalents (same numbers), :attr:`Head.anchor_axis` is the dynamic anchor axis of the decoded
   output, and :attr:`Head.quant_branches` names the convolution branches INT8 may quantise (the
@@ -56,6 +60,8 @@ class Head(nn.Module, abc.ABC):
     quant_branches: ClassVar[tuple[str, ...]] = ()
     #: Masks predicted per instance: 0 (boxes only), 1 (visible), 2 (visible, then amodal).
     mask_count: int = 0
+    #: The eval output is final ``[B, K, 6]`` detections; no NMS (module docstring).
+    nms_free: ClassVar[bool] = False
 
     _layouts: ClassVar[dict[str, type[Head]]] = {}
 

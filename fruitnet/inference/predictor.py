@@ -163,12 +163,15 @@ class Predictor:
         return self.to_detections(rgb, dets, ratio_pads, self.protos(pred))
 
     def postprocess(self, pred: torch.Tensor | tuple) -> list[torch.Tensor]:
-        """Decoded predictions → per image ``[n, 6]`` (box, score, class) after NMS.
+        """Decoded predictions → per image ``[n, 6]`` (box, score, class) after NMS (for an
+        NMS-free head, :attr:`~fruitnet.heads.base.Head.nms_free`, its rows above ``conf``).
 
         For a mask head (:attr:`mask_count` > 0) each kept row also carries its anchor's mask
         coefficients: ``[n, 6 + K]``, ``K = mask_count · nm`` (visible first, then amodal).
         """
         pred = as_float(pred)
+        if self.head.nms_free:  # the head's rows are the detections already (Head.nms_free)
+            return [det[det[:, 4] > self.conf][: self.max_det] for det in pred]
         boxes, scores = self.head.split_decoded(pred)
         if not self.mask_count:
             return non_max_suppression(boxes, scores, self.conf, self.iou, self.max_det)

@@ -154,9 +154,14 @@ class DetectionModel(nn.Module):
         """Fold every BatchNorm that follows a convolution into it (inference only), in place.
 
         Covers :class:`~fruitnet.backbones.conv.Conv` layers (their ``bn`` is removed and the
-        fused forward used) and ``Conv2d → BatchNorm2d`` pairs inside ``nn.Sequential``.
+        fused forward used) and ``Conv2d → BatchNorm2d`` pairs inside ``nn.Sequential``. Blocks
+        with a ``reparameterize()`` method (RepVGG-style parallel branches, e.g.
+        :class:`~fruitnet.backbones.v10.RepVGGDW`) first fold their branches into one conv.
         """
         self.eval()
+        for module in list(self.modules()):
+            if callable(getattr(module, "reparameterize", None)):
+                module.reparameterize()
         for module in self.modules():
             conv, bn = getattr(module, "conv", None), getattr(module, "bn", None)
             if isinstance(conv, nn.Conv2d) and isinstance(bn, nn.BatchNorm2d):

@@ -1,4 +1,4 @@
-"""Import Ultralytics (YOLOv8/11/12) and original YOLOv5 ``.pt`` checkpoints without running them.
+"""Import Ultralytics (YOLOv8/10/11/12) and YOLOv5 ``.pt`` checkpoints without running them.
 
 Such checkpoints pickle whole ``nn.Module`` trees (``ultralytics.nn.tasks.DetectionModel``,
 ``models.yolo.Model``), so ``torch.load(weights_only=True)`` refuses them and a plain
@@ -53,6 +53,13 @@ SAFE_BUILTINS = {"set", "frozenset", "slice", "complex", "bytearray", "range"}
 INERT_FUNCTIONS = {  # data constructors recorded as placeholders (never called)
     ("numpy.core.multiarray", "_reconstruct"), ("numpy._core.multiarray", "_reconstruct"),
     ("numpy.core.multiarray", "scalar"), ("numpy._core.multiarray", "scalar"),
+}  # fmt: skip
+#: Ultralytics classes whose names start in lower case, which the function-like test would refuse:
+#: the YOLOv10 head and the loss objects YOLOv10 checkpoints pickle (recorded inert, like any
+#: other class).
+LOWERCASE_CLASSES = {
+    ("ultralytics.nn.modules.head", "v10Detect"), ("ultralytics.utils.loss", "v10DetectLoss"),
+    ("ultralytics.utils.loss", "v8DetectionLoss"),
 }  # fmt: skip
 
 
@@ -155,6 +162,8 @@ class RestrictedUnpickler(pickle.Unpickler):
         if module == "torch" and isinstance(getattr(torch, name, None), torch.dtype):
             return getattr(torch, name)  # a dtype value, not a callable
         if (module, name) in INERT_FUNCTIONS or (module, name) == ("torch", "device"):
+            return _inert_class(module, name)
+        if (module, name) in LOWERCASE_CLASSES:
             return _inert_class(module, name)
         root = module.split(".")[0]
         function_like = not name[:1].isupper()

@@ -16,6 +16,7 @@ import fruitnet
 from fruitnet.export.metadata import read_metadata
 from fruitnet.export.onnx_export import export_onnx
 from fruitnet.heads.base import Head
+from fruitnet.models.builder import load_model_yaml
 from fruitnet.ops.nms import non_max_suppression
 
 ort = pytest.importorskip("onnxruntime")
@@ -35,9 +36,19 @@ def _session(path: Path):
     return ort.InferenceSession(str(path), providers=["CPUExecutionProvider"])
 
 
+def _smallest_scale(config: str) -> str | None:
+    """``n`` where the config has it, else its first scale (YOLOX: ``nano``)."""
+    scales = list(load_model_yaml(config)[0].get("scales") or {})
+    return "n" if "n" in scales or not scales else scales[0]
+
+
 def _parity(config: str, tmp_path: Path) -> list[float]:
     torch.manual_seed(0)
-    model = fruitnet.build_model(config, scale="n", nc=3).eval()
+    model = fruitnet.build_model(config, scale=_smallest_scale(config), nc=3).eval()
+    if model.head.nms_free:
+        # Its rows are ranked by score, and a random init scores every anchor within ~1e-7:
+        # rows for all (anchor, class) pairs (max_det >= A·nc) make the set order-free.
+        model.head.max_det = 8192
     reference = copy.deepcopy(model).fuse()
     path = export_onnx(model, tmp_path / "m.onnx", imgsz=320, dynamic=True)
     session = _session(path)
@@ -52,6 +63,8 @@ def _parity(config: str, tmp_path: Path) -> list[float]:
         assert len(got) == len(want)
         for g, w in zip(got, want):
             assert g.shape == w.shape
+            if model.head.nms_free:  # the same rows, in any order: compare each column sorted
+                g, w = np.sort(g, axis=1), np.sort(w, axis=1)
             errors.append(float(np.abs(g - w).max()))
     return errors
 
@@ -66,7 +79,8 @@ def test_onnx_matches_torch_on_two_sizes(config, tmp_path):
 @pytest.mark.parametrize("config", [c for c in CONFIGS if c not in DEFAULT_CONFIGS])
 def test_every_model_config_exports_with_parity(config, tmp_path):
     errors = _parity(config, tmp_path)
-    print(f"{config} (n): max |onnx - torch| {errors[0]:.2e} at 320², {errors[1]:.2e} at 2×256×384")
+    scale = _smallest_scale(config)
+    print(f"{config} ({scale}): max |onnx - torch| {errors[0]:.2e} / {errors[1]:.2e}")
     assert max(errors) < TOL, errors
 
 
