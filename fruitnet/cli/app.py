@@ -26,6 +26,7 @@ COMMANDS = {
     "synth": "synth",
     "analyze": "analyze",
     "info": "info",
+    "active": "active",
 }
 
 #: Errors a user can fix; anything else is a bug and keeps its traceback.
@@ -77,7 +78,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     if not argv or argv[0] not in COMMANDS:
         build_parser().parse_args(argv)  # help, --version, or a usage error: exits
         return 2
-    args = command_parser(argv[0]).parse_intermixed_args(argv[1:])
+    parser = command_parser(argv[0])
+    # intermixed parsing (options after positionals) cannot take sub-actions (`fruitnet active`)
+    parse = parser.parse_args if parser._subparsers is not None else parser.parse_intermixed_args
+    args = parse(argv[1:])
     configure_cpu()
     try:
         return int(args.run(args) or 0)

@@ -16,6 +16,7 @@ Examples:
     fruitnet export --weights yolov8n.yaml --nc 1 --out /tmp/v8n.onnx # random init
     fruitnet export --weights best.pt --format openvino               # → best_openvino_model/
     fruitnet export --weights best.pt --format openvino --precision int8 --calib data/images/train
+    fruitnet export --weights runs/active/exp/weights/best.pt   # a direction model: [B, 9] mm
 """
 
 from __future__ import annotations
@@ -66,6 +67,8 @@ def _precision(args: argparse.Namespace) -> str:
 def run(args: argparse.Namespace) -> int:
     from fruitnet.export.onnx_export import export
 
+    if _is_direction(args.weights):
+        return _run_direction(args)
     imgsz = None
     if args.imgsz:
         if len(args.imgsz) > 2:
@@ -85,6 +88,38 @@ def run(args: argparse.Namespace) -> int:
         fp32 = path.with_name(path.stem + ".fp32.onnx")
         print(format_int8_report(int8_report(fp32, path, data=args.data), args.data),
               file=sys.stderr)  # fmt: skip
+    print(path)
+    return 0
+
+
+def _is_direction(weights: str) -> bool:
+    """Whether ``weights`` is a direction-model checkpoint (``task: direction``)."""
+    from fruitnet.errors import CheckpointError
+    from fruitnet.models.checkpoint import is_model_config, load_checkpoint
+
+    if is_model_config(weights) or not Path(weights).is_file():
+        return False
+    try:
+        return load_checkpoint(weights).get("task") == "direction"
+    except CheckpointError:
+        return False  # export() reports what is wrong with the file
+
+
+def _run_direction(args: argparse.Namespace) -> int:
+    """A direction-model checkpoint: ONNX only, input ``images`` [B, 3, S, S], output [B, 9] mm
+    (:mod:`fruitnet.active.direction_export`)."""
+    from fruitnet.active.direction_export import export_direction
+
+    refused = [flag for flag, given in (("--nms", args.nms), ("--half", args.half),
+               ("--int8", args.int8), ("--imgsz", args.imgsz), ("--calib", args.calib),
+               ("--precision", args.precision), ("--nc", args.nc)) if given]  # fmt: skip
+    if args.format != "onnx":
+        refused.insert(0, f"--format {args.format}")
+    if refused:
+        raise ValueError(f"{args.weights} is a direction-model checkpoint: it exports to ONNX at "
+                         f"its training crop size; remove {', '.join(refused)}")  # fmt: skip
+    path = export_direction(args.weights, out=args.out, opset=args.opset, dynamic=args.dynamic,
+                            batch=args.batch)  # fmt: skip
     print(path)
     return 0
 

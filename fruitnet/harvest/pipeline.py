@@ -21,7 +21,7 @@ from fruitnet.harvest.camera import Intrinsics, box_centre_depth
 from fruitnet.harvest.diameter import DiameterParams, DiameterResult, estimate_diameter
 from fruitnet.harvest.inputs import as_uint8_image, drop_non_finite, is_finite
 from fruitnet.harvest.occlusion import OcclusionParams, fruit_colour_mask, occlusion_rate
-from fruitnet.harvest.perception import PerceptionParams, decide
+from fruitnet.harvest.perception import Action, PerceptionParams, decide
 from fruitnet.harvest.record import NUMBERS, FruitRecord
 from fruitnet.harvest.ripeness import RipenessParams, colour_ripeness
 from fruitnet.harvest.tracking import IoUTracker, MovingAverage
@@ -84,6 +84,20 @@ def _is_calyx(name: str) -> bool:
     return "calyx" in name.lower() or "sepal" in name.lower()
 
 
+def _direction_model(direction):
+    """A direction predictor from a predictor, a checkpoint path or ``None``."""
+    if direction is None or hasattr(direction, "predict_batch"):
+        return direction
+    if isinstance(direction, (str, Path)):
+        from fruitnet.active.direction import DirectionPredictor
+
+        return DirectionPredictor.from_checkpoint(direction)
+    raise TypeError(
+        "HarvestPipeline: direction must be a DirectionPredictor, a checkpoint path or None, "
+        f"got {type(direction).__name__}"
+    )
+
+
 def _mask_box(mask: np.ndarray) -> np.ndarray | None:
     """Pixel-edge ``x1, y1, x2, y2`` of a bool mask (``None`` when empty)."""
     cols, rows = np.flatnonzero(mask.any(0)), np.flatnonzero(mask.any(1))
@@ -126,6 +140,11 @@ class HarvestPipeline:
         use_amodal: Use the detections' amodal masks when they carry them; ``False`` treats an
             amodal model as a visible-mask one (its visible masks, circle fit and edges), which
             measured better for the 20-epoch yolov8n-seg-amodal of the README.
+        direction: A next-best-view model for fruits the decision sends exploring: a
+            :class:`~fruitnet.active.direction.DirectionPredictor`, the path of its checkpoint
+            (``best.pt``, or its ONNX export ``best.onnx``), or anything with
+            ``predict_batch(images, boxes) -> [N, steps, 3]`` mm. Their records carry
+            ``direction_mm`` (one batched forward per frame); ``None``: no direction.
     """
 
     def __init__(
@@ -145,6 +164,7 @@ class HarvestPipeline:
         perception: PerceptionParams | None = None,
         mask_diameter: str = "edges",
         use_amodal: bool = True,
+        direction=None,
     ) -> None:
         self.predict = _rgb_predict(detector.predict if hasattr(detector, "predict") else detector)
         if isinstance(camera, (str, Path)):
@@ -170,6 +190,7 @@ class HarvestPipeline:
         self.tracker = IoUTracker(max_missed=max_missed) if track else None
         self.position_avg = MovingAverage(window)
         self.diameter_avg = MovingAverage(window)
+        self.direction = _direction_model(direction)
 
     def __call__(
         self,
@@ -258,7 +279,21 @@ class HarvestPipeline:
             dropped = drop_non_finite(rec, NUMBERS)
             if dropped:  # a safety net: each step already returns finite values or None
                 rec.notes.append(f"non-finite {', '.join(dropped)} left out")
+        if self.direction is not None:
+            self._directions(image, records)
         return records
+
+    def _directions(self, image: np.ndarray, records: list[FruitRecord]) -> None:
+        """``direction_mm`` of every exploring fruit, from one batched forward."""
+        exploring = [r for r in records if r.valid and r.decision == Action.EXPLORE.value]
+        if not exploring:
+            return
+        steps = self.direction.predict_batch([image] * len(exploring), [r.box for r in exploring])
+        for rec, moves in zip(exploring, np.asarray(steps, np.float64)):
+            if is_finite(moves):
+                rec.direction_mm = moves.tolist()
+            else:
+                rec.notes.append("direction: the model predicted a non-finite move")
 
     def _fruit(
         self,

@@ -24,6 +24,9 @@ class FruitRecord:
     False when the detection itself is unusable (a box or confidence that is not finite, a
     confidence outside ``[0, 1]``): no step ran, ``decision`` is ``None`` and ``reason`` says
     why.
+    ``direction_mm`` is set when the decision is ``"explore"`` and the pipeline has a direction
+    model: its next camera moves ``[[x, y, z], ...]`` in mm, camera frame (first row: the next
+    move), predicted from the fruit's target crop (:mod:`fruitnet.active.direction`).
     """
 
     box: list[float]
@@ -56,6 +59,7 @@ class FruitRecord:
     mean_rgb: list[float] | None = None
     decision: str | None = None
     decision_reason: str = ""
+    direction_mm: list[list[float]] | None = None
     notes: list[str] = field(default_factory=list)
     valid: bool = True
     reason: str = ""

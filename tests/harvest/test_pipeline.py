@@ -138,3 +138,40 @@ def test_detectors_with_a_bgr_flag_are_told_the_frame_is_rgb():
 
     HarvestPipeline(BgrDefault(s), steps=["decision"])(s.image)
     assert seen["bgr"] is False
+
+
+class TwoFruits:
+    """A sure, unoccluded fruit (harvest) and an unsure one (explore)."""
+
+    def predict(self, image):
+        boxes = [[20.0, 20.0, 80.0, 80.0], [150.0, 60.0, 210.0, 130.0]]
+        return Detections(boxes, [0.9, 0.4], [0, 0], NAMES, None, image.shape[:2])
+
+
+def test_exploring_fruits_get_the_direction_models_moves(tmp_path):
+    from fruitnet.active.direction import (
+        DirectionPredictor,
+        build_direction_model,
+        save_direction_checkpoint,
+    )
+
+    head = [[-1, 1, "GlobalAvgPool", []], [-1, 1, "DirectionHead", {"hidden": [16]}]]
+    model = build_direction_model({"imgsz": 64, "backbone": [[-1, 1, "Conv", [8, 3, 2]]],
+                                   "head": head})  # fmt: skip
+    predictor = DirectionPredictor(model)
+    s = tomato()
+    plain = HarvestPipeline(TwoFruits(), steps=["decision"])(s.image)
+    sure, unsure = HarvestPipeline(TwoFruits(), steps=["decision"], direction=predictor)(s.image)
+    assert [r.decision for r in (sure, unsure)] == ["harvest", "explore"]
+    assert sure.direction_mm is None and all(r.direction_mm is None for r in plain)
+    want = predictor.predict(s.image, unsure.box)  # the crop around the unsure fruit's box
+    np.testing.assert_allclose(unsure.direction_mm, want, rtol=1e-6, atol=1e-6)
+    assert np.shape(unsure.direction_mm) == (3, 3)
+    whole = predictor.predict(s.image, None)
+    assert not np.allclose(want, whole)  # per fruit, not per frame
+    json.dumps(unsure.to_dict())
+    weights = save_direction_checkpoint(tmp_path / "best.pt", model)
+    (_, again) = HarvestPipeline(TwoFruits(), steps=["decision"], direction=weights)(s.image)
+    np.testing.assert_allclose(again.direction_mm, want, rtol=1e-5, atol=1e-5)
+    with pytest.raises(TypeError, match="direction must be a DirectionPredictor"):
+        HarvestPipeline(TwoFruits(), direction=3)
