@@ -247,3 +247,16 @@ def test_groups_may_compare_different_models(tmp_path):
     zoo.write_text(zoo.read_text().replace("model: yolo11s.yaml", "model: {file: yolo11s.yaml}"))
     with pytest.raises(AblationError, match=r"groups\[2\].model must be"):
         load_ablation(zoo)
+
+
+def test_seed001_model_zoo_runs_without_training(tmp_path):
+    rows = run_ablation(ABLATIONS / "seed001.yaml", tmp_path / "s1", train=False, overrides=FAST)
+    params = {r["variant"]: r["params"] for r in rows}
+    assert params == {
+        "yolov8n": 3_011_043,
+        "yolov10n": 2_707_430,  # Ultralytics 8.4.190, both branches
+        "yolo11n": 2_590_035,
+        "yolo12n": 2_568_243,
+        "yolox-nano": 896_754,  # official YOLOX 0.3.0
+        "yolox-c3k2-nano": 1_358_002,
+    }  # fmt: skip (nc=1)
