@@ -21,18 +21,14 @@ The graph (TorchScript exporter, ``dynamo=False``, eval mode, checked by ``onnx.
 from __future__ import annotations
 
 import json
-import os
-import warnings
 from pathlib import Path
 
-import onnx
 import torch
 import torch.nn as nn
 
 from fruitnet import __version__
 from fruitnet.active.direction import NAMES, TASK, DirectionModel, direction_model_from_checkpoint
 from fruitnet.errors import ExportError
-from fruitnet.export.metadata import write_metadata
 from fruitnet.export.onnx_export import (
     DEFAULT_OPSET,
     INPUT_NAME,
@@ -41,6 +37,7 @@ from fruitnet.export.onnx_export import (
     OUTPUT_NAME,
     check_output,
     default_output,
+    trace_to_onnx,
 )
 
 __all__ = ["OUTPUT_FORMAT", "MillimetreSteps", "export_direction"]
@@ -110,20 +107,7 @@ def export_direction(
     axes = {INPUT_NAME: {0: "batch"}, OUTPUT_NAME: {0: "batch"}}
     if dynamic:
         axes[INPUT_NAME].update({2: "height", 3: "width"})
-    tmp = out.with_name(f".{out.name}.tmp")
-    try:
-        with torch.no_grad(), warnings.catch_warnings():
-            warnings.simplefilter("ignore")  # tracer warnings about shape-derived Python values
-            torch.onnx.export(graph, torch.zeros(batch, 3, size, size), str(tmp),
-                              input_names=[INPUT_NAME], output_names=[OUTPUT_NAME],
-                              opset_version=opset, dynamic_axes=axes, do_constant_folding=True,
-                              dynamo=False)  # fmt: skip
-        write_metadata(tmp, _metadata(model, size, opset, dynamic, name))
-        onnx.checker.check_model(str(tmp))
-    except BaseException as err:
-        tmp.unlink(missing_ok=True)
-        if isinstance(err, onnx.checker.ValidationError):
-            raise ExportError(f"{out}: exported model fails onnx.checker: {err}") from None
-        raise
-    os.replace(tmp, out)
-    return out
+    return trace_to_onnx(
+        graph, torch.zeros(batch, 3, size, size), out, output_names=[OUTPUT_NAME], opset=opset,
+        dynamic_axes=axes, metadata=_metadata(model, size, opset, dynamic, name),
+    )  # fmt: skip

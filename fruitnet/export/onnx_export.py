@@ -240,23 +240,42 @@ def export_onnx(
     trace_hw = (2 * stride, 2 * stride) if dynamic else (h, w)
     dummy = torch.zeros(batch, 3, *trace_hw)
     dynamic_axes = _dynamic_axes(model.head, nms) if dynamic else None
-    # Written under a temporary name and renamed once checked: a failed export never leaves a
-    # half-written model where a robot would load it.
-    tmp = out.with_name(f".{out.name}.tmp")
     extra: dict[str, Any] = {"batch": batch, "dynamic": dynamic, "half": False, "int8": False,
                              "nms": nms, "opset": opset, "source": source}  # fmt: skip
     if nms:
         extra.update(output_format=NMS_OUTPUT_FORMAT, conf=conf, iou=iou, max_det=max_det)
     elif model.head.nms_free:
         extra.update(max_det=int(model.head.max_det))
+    return trace_to_onnx(
+        graph, dummy, out, output_names=output_names(model.head, nms), opset=opset,
+        dynamic_axes=dynamic_axes, metadata=build_metadata(model, (h, w), **extra),
+    )  # fmt: skip
+
+
+def trace_to_onnx(
+    graph: nn.Module,
+    dummy: torch.Tensor,
+    out: Path,
+    *,
+    output_names: list[str],
+    opset: int,
+    dynamic_axes: dict[str, dict[int, str]] | None,
+    metadata: dict[str, Any],
+) -> Path:
+    """Trace ``graph`` on ``dummy`` to ``out`` with ``metadata``, checked by ``onnx.checker``.
+
+    Written under a temporary name and renamed once checked: a failed export never leaves a
+    half-written model where a robot would load it (and keeps the previous one).
+    """
+    tmp = out.with_name(f".{out.name}.tmp")
     try:
         with torch.no_grad(), warnings.catch_warnings():
             warnings.simplefilter("ignore")  # tracer warnings about shape-derived Python values
             torch.onnx.export(graph, dummy, str(tmp), input_names=[INPUT_NAME],
-                              output_names=output_names(model.head, nms), opset_version=opset,
+                              output_names=output_names, opset_version=opset,
                               dynamic_axes=dynamic_axes, do_constant_folding=True,
                               dynamo=False)  # fmt: skip
-        write_metadata(tmp, build_metadata(model, (h, w), **extra))
+        write_metadata(tmp, metadata)
         onnx.checker.check_model(str(tmp))
     except BaseException as err:
         tmp.unlink(missing_ok=True)
