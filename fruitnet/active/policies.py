@@ -5,10 +5,11 @@ and returns the next displacement in the approach frame (mm; the env clips it to
 axis), or ``None`` to stop where it is.
 
 - ``learned``: the direction model (:class:`fruitnet.active.direction.DirectionPredictor`)
-  predicts the next three steps from the current frame and the target's box; the first is
-  executed (rotated from the current camera frame into the approach frame) and the model
-  predicts again from the new view. It stops when the first step is below ``min_step_mm`` on
-  every axis (the model says this view is the best).
+  predicts the next three steps from the current frame and the target's box; they are executed
+  one move at a time (rotated from the camera frame they were predicted in into the approach
+  frame; steps below ``min_step_mm`` skipped), checking the stop rule after each, then the model
+  predicts again from the new view (``plan=1``: after every move). It stops when the predicted
+  first step is below ``min_step_mm`` on every axis (the model says this view is the best).
 - ``stay``: never moves (0 moves; the start view is final).
 - ``random``: one of the 26 lattice directions (each axis −30, 0 or +30 mm), uniformly.
 - ``scan``: a fixed pattern of waypoints, by default the ring of the 8 views 30 mm around the
@@ -206,20 +207,38 @@ class LearnedPolicy(Policy):
     Args:
         predictor: A ``DirectionPredictor`` (anything with ``predict(rgb, box) -> [3, 3]`` mm).
         min_step_mm: Stop when the predicted first step is smaller than this on every axis.
+        plan: Predicted steps executed before the model looks again: 3 (default) follows the
+            seed's 9-D output (the next three steps, from the view they were predicted in);
+            1 predicts again after every move.
     """
 
     name = "learned"
 
-    def __init__(self, predictor: Any, min_step_mm: float = 3.0) -> None:
+    def __init__(self, predictor: Any, min_step_mm: float = 3.0, plan: int = 3) -> None:
+        if plan < 1:
+            raise ValueError(f"LearnedPolicy: plan must be >= 1 step, got {plan}")
         self.predictor = predictor
         self.min_step_mm = min_step_mm
+        self.plan = int(plan)
+        self.queue: list[np.ndarray] = []
+
+    def reset(self, env: ActiveEnv, rng: np.random.Generator) -> None:
+        super().reset(env, rng)
+        self.queue = []
 
     def act(self, env: ActiveEnv) -> np.ndarray | None:
-        steps = np.asarray(self.predictor.predict(env.frame.rgb, env.obs.box), np.float64)
-        first = steps.reshape(-1, 3)[0]
-        if np.abs(first).max() < self.min_step_mm:
-            return None
-        return approach_from_camera(env, first)
+        if not self.queue:
+            steps = np.asarray(self.predictor.predict(env.frame.rgb, env.obs.box), np.float64)
+            steps = steps.reshape(-1, 3)[: self.plan]
+            if np.abs(steps[0]).max() < self.min_step_mm:
+                return None
+            # every step of the plan is in the frame of the view it was predicted from
+            self.queue = [
+                approach_from_camera(env, step)
+                for step in steps
+                if np.abs(step).max() >= self.min_step_mm
+            ]
+        return self.queue.pop(0)
 
 
 def make_policy(name: str, *, predictor: Any = None, grid: ViewGrid | None = None,

@@ -121,7 +121,7 @@ def test_learned_executes_the_first_predicted_step_in_the_approach_frame(setup):
     env.config.params.stop_confidence = 1.0
     env.config.max_moves = 2
     predictor = FixedPredictor([[30, 0, 0], [99, 99, 99], [99, 99, 99]])
-    r = play(env, LearnedPolicy(predictor), ep)
+    r = play(env, LearnedPolicy(predictor, plan=1), ep)
     assert len(predictor.calls) == 2 and predictor.calls[0][0] == (64, 64, 3)
     assert predictor.calls[0][1] is not None  # the target's box goes with the frame
     first = np.array(r.offsets_mm[1])
@@ -134,6 +134,22 @@ def test_learned_executes_the_first_predicted_step_in_the_approach_frame(setup):
     assert abs(expect[2]) > 0.5  # re-aimed camera: its x axis is not the approach x
     stop = play(env, LearnedPolicy(FixedPredictor(np.zeros((3, 3)))), ep)
     assert stop.moves == 0  # a model that says "stay" stops
+
+
+def test_learned_follows_its_three_step_plan_before_looking_again(setup):
+    env, ep = setup
+    env.config.params.stop_confidence = 1.0
+    env.config.max_moves = 3
+    predictor = FixedPredictor([[30, 0, 0], [0, -30, 0], [0, 0, 1]])  # third step < 3 mm
+    r = play(env, LearnedPolicy(predictor), ep)
+    # one prediction for the two real steps, a second one after them
+    assert len(predictor.calls) == 2 and r.moves == 3
+    moves = np.diff(np.asarray(r.offsets_mm, np.float64), axis=0)
+    # both steps of the plan are in the start view's frame (= the approach frame): no re-aiming
+    np.testing.assert_allclose(moves[0], [30, 0, 0], atol=1e-9)
+    np.testing.assert_allclose(moves[1], [0, -30, 0], atol=1e-9)
+    with pytest.raises(ValueError, match="plan must be"):
+        LearnedPolicy(predictor, plan=0)
 
 
 def test_make_policy_names_and_errors():
