@@ -184,6 +184,10 @@ def _eval(args: argparse.Namespace) -> int:
     env = EnvConfig(params=params, max_moves=args.max_moves, probe_size=args.probe_size,
                     stop_needs_occlusion=not args.confidence_only,
                     workspace_mm=None if args.unbounded else tuple(args.workspace))  # fmt: skip
+    if args.weights is not None and Path(args.weights).is_file():
+        from fruitnet.active.direction import load_direction_checkpoint
+
+        load_direction_checkpoint(args.weights)  # a bad file is refused before any episode runs
     t0 = time.perf_counter()
     results = evaluate(
         args.episodes, args.seed, policies=_policies(args.policies), weights=args.weights,

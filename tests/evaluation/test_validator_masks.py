@@ -48,8 +48,9 @@ class ColourOracle(torch.nn.Module):
         super().__init__()
         self.dummy = torch.nn.Parameter(torch.zeros(1))
         self.head = SimpleNamespace(
-            mask_count=1, split_decoded=Segment.split_decoded, split_masks=Segment.split_masks
-        )
+            mask_count=1, nms_free=Segment.nms_free, split_decoded=Segment.split_decoded,
+            split_masks=Segment.split_masks,
+        )  # fmt: skip
 
     def fuse(self):
         return self

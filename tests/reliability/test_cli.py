@@ -13,6 +13,7 @@ from __future__ import annotations
 import json
 import math
 import os
+import re
 import shlex
 import subprocess
 import sys
@@ -604,6 +605,20 @@ FUZZ = {
         ("{tiny} --nc 0", ["nc"]),
         ("yolov8n.yaml --scale z", ["'z'"]),
     ],
+    "active": [
+        ("", USAGE),
+        ("bogus", USAGE),
+        ("collect --out {blk}/x --n 2 --seed 0", ["blocker", "Not a directory"]),
+        ("collect --out {dir}/o --n 0 --seed 0", ["--n", "0"]),
+        ("collect --out {dir}/o --n x", USAGE),
+        ("train --data {miss} --project {dir} --name a", ["missing", "dataset.json"]),
+        ("train --data {dir} --project {dir} --name a", ["adir", "dataset.json"]),
+        ("eval --weights {junk} --episodes 1 --seed 0", ["junk.pt"]),
+        ("eval --episodes 0 --seed 0", ["--episodes", "0"]),
+        ("eval --weights {miss}.pt --episodes 1", ["missing.pt", "not found"]),
+        ("eval --episodes 1 --policies lerned", ["lerned"]),
+        ("frames --out {blk}/x --n 1 --seed 0", ["blocker"]),
+    ],
 }
 #: Cases that still fail in code other engineers own: (mode, index) → the area and the symptom.
 KNOWN: dict[tuple[str, int], str] = {}  # fuzz cases known to fail (xfail, strict)
@@ -646,7 +661,8 @@ def test_fuzz_every_mode_exits_2_with_one_error_line(mode, argv, words, files, t
     assert code == 2, err
     if words is USAGE:  # argparse: a usage line, then 'fruitnet MODE: error: ...'
         assert err[0].startswith(f"usage: fruitnet {mode}"), err
-        assert err[-1].startswith(f"fruitnet {mode}: error: "), err
+        # a mode with actions (fruitnet active collect ...) reports from the action's parser
+        assert re.match(rf"fruitnet {mode}( \w+)?: error: ", err[-1]), err
         return
     assert len(err) == 1 and err[0].startswith("error: "), err
     for word in words:
