@@ -34,6 +34,10 @@ class TaskAlignedAssigner(nn.Module):
     positive anchor is ``t · max_IoU(gt) / max_t(gt)`` (per GT, maxima over its positives), so the
     best-aligned anchor of each GT gets that GT's best CIoU as its target score.
 
+    With ``topk2`` < ``topk`` (Ultralytics 8.4's one-to-one assignment of end-to-end heads: 7
+    then 1), each GT then keeps only its ``topk2`` best-aligned positives once the anchors
+    claimed by several GTs are resolved.
+
     Ultralytics 8.4 also floors, for the candidate test only, each side of a GT box at the middle
     stride (16 px) so tiny boxes keep candidates: ``min_box_side`` reproduces it (``None`` = the
     plain box, as in Ultralytics ≤ 8.3 and TOOD).
@@ -50,6 +54,7 @@ class TaskAlignedAssigner(nn.Module):
         beta: Exponent of the CIoU.
         eps: Guard in the in-box test and the normalisation.
         min_box_side: Floor for GT sides in the candidate test (pixels), or ``None``.
+        topk2: Positives per GT kept after the claims are resolved (``None`` = ``topk``).
     """
 
     def __init__(
@@ -60,9 +65,11 @@ class TaskAlignedAssigner(nn.Module):
         beta: float = 6.0,
         eps: float = 1e-9,
         min_box_side: float | None = None,
+        topk2: int | None = None,
     ) -> None:
         super().__init__()
         self.topk = topk
+        self.topk2 = topk if topk2 is None else int(topk2)
         self.num_classes = num_classes
         self.alpha = alpha
         self.beta = beta
@@ -104,6 +111,9 @@ class TaskAlignedAssigner(nn.Module):
         claimed = positive.sum(1, keepdim=True) > 1  # [B, 1, A]
         best_gt = torch.zeros_like(positive).scatter_(1, overlaps.argmax(1, keepdim=True), True)
         positive = torch.where(claimed, best_gt, positive)
+        if self.topk2 != self.topk:  # keep each GT's topk2 best-aligned positives
+            top2 = (align * positive).topk(min(self.topk2, a), dim=-1).indices
+            positive = positive & torch.zeros_like(positive).scatter_(-1, top2, True)
 
         fg_mask = positive.any(1)  # [B, A]
         gt_index = positive.to(torch.uint8).argmax(1)  # [B, A], 0 for background

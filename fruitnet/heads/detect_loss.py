@@ -17,7 +17,7 @@ import torch.nn.functional as F
 from fruitnet.heads.assigner import Assignment, TaskAlignedAssigner
 from fruitnet.ops.boxes import bbox2dist, bbox_iou, dist2bbox, make_anchors, xywh2xyxy
 
-V8_DEFAULTS = {"box": 7.5, "cls": 0.5, "dfl": 1.5, "tal_topk": 10}
+V8_DEFAULTS = {"box": 7.5, "cls": 0.5, "dfl": 1.5, "tal_topk": 10, "tal_topk2": None}
 
 
 def pad_targets(
@@ -73,7 +73,8 @@ class DetectionLoss(nn.Module):
         nc: Number of classes.
         reg_max: DFL bins per side.
         strides: Per-level strides of the head.
-        hyp: Overrides of ``box``, ``cls``, ``dfl`` gains and ``tal_topk``; other keys ignored.
+        hyp: Overrides of ``box``, ``cls``, ``dfl`` gains, ``tal_topk`` and ``tal_topk2`` (the
+            assigner's second cut, ``None`` = none); other keys ignored.
         min_box_side: Candidate-test floor for tiny GTs (see :class:`TaskAlignedAssigner`);
             default = the middle stride, as in Ultralytics 8.4.
     """
@@ -100,7 +101,12 @@ class DetectionLoss(nn.Module):
         if min_box_side == "auto":
             min_box_side = float(strides[1] if len(strides) > 1 else strides[0])
         self.assigner = TaskAlignedAssigner(
-            int(hyp["tal_topk"]), nc, alpha=0.5, beta=6.0, min_box_side=min_box_side
+            int(hyp["tal_topk"]),
+            nc,
+            alpha=0.5,
+            beta=6.0,
+            min_box_side=min_box_side,
+            topk2=None if hyp["tal_topk2"] is None else int(hyp["tal_topk2"]),
         )
 
     @classmethod

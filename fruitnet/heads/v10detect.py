@@ -162,7 +162,9 @@ class V10Detect(Detect):
 
         Args:
             hyp: Optional overrides: gains ``box`` (7.5), ``cls`` (0.5), ``dfl`` (1.5); the
-                one-to-many ``tal_topk`` (10). Other keys are ignored.
+                one-to-many ``tal_topk`` (10); ``e2e`` ``sum`` (default) or ``decay``
+                (Ultralytics 8.4's ``E2ELoss``; see :mod:`fruitnet.heads.v10_loss`). Other keys
+                are ignored.
         """
         return DualAssignmentLoss.from_head(self, hyp)
 

@@ -149,29 +149,26 @@ def test_one_to_one_branch_reads_detached_features():
 
 @pytest.fixture
 def ultra_e2e_loss():
+    """``build(nc, kind)``: Ultralytics' ``E2EDetectLoss`` (``"sum"``) or ``E2ELoss``
+    (``"decay"``, with ``epochs`` in its settings) on a fresh v10Detect."""
     pytest.importorskip("ultralytics")
     from ultralytics.nn.modules.head import v10Detect
     from ultralytics.utils import IterableSimpleNamespace
-    from ultralytics.utils.loss import E2EDetectLoss
+    from ultralytics.utils.loss import E2EDetectLoss, E2ELoss
 
-    def build(nc: int):
+    def build(nc: int, kind: str = "sum", epochs: int = 20):
         ref_head = v10Detect(nc, ch=SMALL)
         ref_head.stride = torch.tensor(STRIDES, dtype=torch.float32)
         model = torch.nn.Module()
         model.model = torch.nn.ModuleList([ref_head])
-        model.args = IterableSimpleNamespace(box=7.5, cls=0.5, dfl=1.5)
-        return E2EDetectLoss(model)
+        model.args = IterableSimpleNamespace(box=7.5, cls=0.5, dfl=1.5, epochs=epochs)
+        return E2EDetectLoss(model) if kind == "sum" else E2ELoss(model)
 
     return build
 
 
-@pytest.mark.parametrize(("nc", "seed"), [(1, 0), (3, 1), (3, 2)])
-def test_dual_assignment_loss_matches_ultralytics(ultra_e2e_loss, nc, seed):
-    head = make_head(nc)
-    ours = head.build_loss()
-    assert isinstance(ours, DualAssignmentLoss)
-    assert ours.one2many.assigner.topk == 10 and ours.one2one.assigner.topk == 1
-    ref = ultra_e2e_loss(nc)
+def ultralytics_inputs(head: V10Detect, nc: int, seed: int):
+    """Random train-mode maps, targets, and the same as Ultralytics' loss inputs."""
     g = torch.Generator().manual_seed(seed)
     no = 64 + nc
     raw = [torch.randn(4, 2 * no, 128 // s, 96 // s, generator=g).requires_grad_()
@@ -185,6 +182,18 @@ def test_dual_assignment_loss_matches_ultralytics(ultra_e2e_loss, nc, seed):
             "feats": maps,
         }
     batch = {"batch_idx": targets[:, 0], "cls": targets[:, 1:2], "bboxes": targets[:, 2:]}
+    return raw, targets, preds, batch
+
+
+@pytest.mark.parametrize(("nc", "seed"), [(1, 0), (3, 1), (3, 2)])
+def test_dual_assignment_loss_matches_ultralytics(ultra_e2e_loss, nc, seed):
+    head = make_head(nc)
+    ours = head.build_loss()
+    assert isinstance(ours, DualAssignmentLoss)
+    assert ours.one2many.assigner.topk == 10 and ours.one2one.assigner.topk == 1
+    ref = ultra_e2e_loss(nc)
+    raw, targets, preds, batch = ultralytics_inputs(head, nc, seed)
+    no = 64 + nc
     ref_loss, ref_items = ref(preds, batch)
     ref_grad = torch.autograd.grad(ref_loss.sum(), raw)
     loss, items = ours(raw, targets)
@@ -199,3 +208,62 @@ def test_dual_assignment_loss_matches_ultralytics(ultra_e2e_loss, nc, seed):
     torch.testing.assert_close(loss, many + one)
     with pytest.raises(ValueError, match=f"expected {2 * no} channels per level"):
         ours([r[:, :no] for r in raw], targets)
+
+
+@pytest.mark.parametrize(("nc", "seed", "epochs"), [(1, 0, 20), (3, 1, 5), (3, 2, 1)])
+def test_decay_mode_matches_ultralytics_e2e_loss_every_epoch(ultra_e2e_loss, nc, seed, epochs):
+    """``e2e: decay`` is Ultralytics 8.4's ``E2ELoss`` (what ``yolo train`` uses for v10): the
+    weights after each epoch's ``update()``, the 7→1 one-to-one assignment, the loss, its
+    gradient and the one-to-one items."""
+    head = make_head(nc)
+    ours = head.build_loss({"e2e": "decay"})
+    assert ours.one2one.assigner.topk == 7 and ours.one2one.assigner.topk2 == 1
+    ref = ultra_e2e_loss(nc, "decay", epochs)
+    raw, targets, preds, batch = ultralytics_inputs(head, nc, seed)
+    seen = []
+    for epoch in range(epochs):
+        ours.set_epoch(epoch, epochs)
+        assert ours.weights == pytest.approx((ref.o2m, ref.o2o), abs=1e-12)
+        seen.append(ours.weights[0])
+        ref_loss, ref_items = ref(preds, batch)
+        loss, items = ours(raw, targets)
+        torch.testing.assert_close(loss, ref_loss.sum(), atol=1e-5, rtol=1e-5)
+        torch.testing.assert_close(
+            items, torch.stack(list(ref_items.values())), atol=1e-5, rtol=1e-5
+        )
+        if epoch in (0, epochs - 1):
+            grad = torch.autograd.grad(loss, raw)
+            ref_grad = torch.autograd.grad(ref(preds, batch)[0].sum(), raw)
+            for a, b in zip(grad, ref_grad):
+                torch.testing.assert_close(a, b, atol=1e-6, rtol=1e-5)
+        ref.update()
+    assert seen[0] == pytest.approx(0.8) and seen[-1] == pytest.approx(0.8 if epochs == 1 else 0.1)
+
+
+def test_topk2_cut_comes_after_the_claims_are_resolved():
+    """Anchor 1 is the best for both GTs and goes to GT 1 (higher IoU). Top-1 leaves GT 0 with
+    no positive; Ultralytics 8.4's one-to-one "top 7, then 1" keeps GT 0's next anchor."""
+    from fruitnet.heads.assigner import TaskAlignedAssigner
+
+    points = torch.tensor([[10.0, 10.0], [20.0, 10.0], [30.0, 10.0]])
+    gt = torch.tensor([[[5.0, 5.0, 25.0, 15.0], [15.0, 5.0, 35.0, 15.0]]])
+    pred = torch.tensor([[[-5.0, 5.0, 15.0, 15.0], [11.0, 5.0, 31.0, 15.0], [25.0, 5, 45, 15]]])
+    args = (torch.full((1, 3, 1), 0.5), pred, points, torch.zeros(1, 2, 1), gt, torch.ones(1, 2, 1))
+    top1 = TaskAlignedAssigner(topk=1, num_classes=1)(*args)
+    assert top1.fg_mask.tolist() == [[False, True, False]] and int(top1.gt_index[0, 1]) == 1
+    cut = TaskAlignedAssigner(topk=7, num_classes=1, topk2=1)(*args)
+    assert cut.fg_mask.tolist() == [[True, True, False]]
+    assert cut.gt_index[0, :2].tolist() == [0, 1]
+    plain7 = TaskAlignedAssigner(topk=7, num_classes=1)(*args)
+    assert plain7.fg_mask.tolist() == [[True, True, True]]  # without the cut GT 1 keeps anchor 2
+
+
+def test_loss_settings_are_checked():
+    head = make_head(2)
+    with pytest.raises(ValueError, match="e2e must be one of sum, decay"):
+        head.build_loss({"e2e": "ramp"})
+    with pytest.raises(ValueError, match=r"must lie in \[0, 1\]"):
+        head.build_loss({"e2e": "decay", "o2m": 1.5})
+    summed = head.build_loss({"o2m": 0.3})  # decay-only keys do nothing in sum mode
+    summed.set_epoch(5, 10)
+    assert summed.weights == (1.0, 1.0) and summed.one2one.assigner.topk == 1
