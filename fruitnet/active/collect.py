@@ -225,7 +225,9 @@ def _work(index: int) -> int:
     return index
 
 
-def _done(out: Path, n: int) -> set[int]:
+def finished_samples(out: str | os.PathLike, n: int) -> set[int]:
+    """Indices below ``n`` whose label (valid JSON) and image are both written in ``out``."""
+    out = Path(out)
     done = set()
     for i in range(n):
         path = out / "labels" / f"{i:06d}.json"
@@ -324,7 +326,7 @@ def collect(
     for sub in ("images", "labels"):
         (out / sub).mkdir(parents=True, exist_ok=True)
     write_atomic(out / SETTINGS_FILE, json.dumps(manifest, indent=2).encode())
-    todo = sorted(set(range(n)) - _done(out, n))
+    todo = sorted(set(range(n)) - finished_samples(out, n))
     t0 = time.perf_counter()
     threads = None if detector is None else max(1, (os.cpu_count() or 1) // max(workers, 1))
     run_indices(todo, _work, _init_worker, (settings, threads), workers, progress, "collect",

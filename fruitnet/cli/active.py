@@ -141,14 +141,18 @@ def _sim_config(args: argparse.Namespace):
 
 
 def _collect(args: argparse.Namespace) -> int:
-    from fruitnet.active.collect import collect
+    from fruitnet.active.collect import collect, finished_samples
 
+    before = len(finished_samples(args.out, args.n)) if Path(args.out).is_dir() else 0
     t0 = time.perf_counter()
     path = collect(args.out, args.n, args.seed, workers=args.workers, score=args.score,
                    score_size=args.score_size, detector=args.detector,
                    sim_config=_sim_config(args), progress=not args.no_progress)  # fmt: skip
     dt = time.perf_counter() - t0
-    print(f"wrote {args.n} samples to {path.parent} in {dt:.1f} s ({dt / args.n:.2f} s/sample); "
+    new = args.n - before
+    rate = f"{dt / new:.2f} s/sample" if new else "nothing new"
+    resumed = f", {before} were already there" if before else ""
+    print(f"wrote {new} samples to {path.parent} in {dt:.1f} s ({rate}{resumed}; {args.n} in all); "
           f"manifest: {path}")  # fmt: skip
     return 0
 

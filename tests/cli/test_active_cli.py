@@ -115,6 +115,13 @@ def test_collect_and_frames_end_to_end_in_the_simulator(tool, capsys, tmp_path):
     )
     label = json.loads((tmp_path / "nbv" / "labels" / "000000.json").read_text())
     assert len(label["scores"]) == 75 and len(label["direction_mm"]) == 9
+    assert "wrote 1 samples" in capsys.readouterr().out
+    assert main(["active", "collect", "--out", out, "--n", "2", "--workers", "1", "--imgsz",
+                 "64", "--score-size", "32", "--no-progress"]) == 0  # fmt: skip
+    # the resumed run counts (and times) only the sample it wrote
+    assert "wrote 1 samples" in (said := capsys.readouterr().out), said
+    assert "1 were already there; 2 in all" in said
+    assert label == json.loads((tmp_path / "nbv" / "labels" / "000000.json").read_text())
     assert tool(["frames", "--out", str(tmp_path / "fr"), "--n", "2", "--workers", "1",
                  "--imgsz", "64", "--no-progress"]) == 0  # fmt: skip
     data = yaml.safe_load((tmp_path / "fr" / "data.yaml").read_text())
