@@ -82,7 +82,6 @@ class DualAssignmentLoss(nn.Module):
         self.one2many = DetectionLoss(nc, reg_max, strides, gains)
         if self.mode == "sum":
             one2one = {**gains, "tal_topk": one2one_topk}
-            self.o2m_start = self.o2m_final = 1.0
         else:
             decay = {**DECAY_DEFAULTS, **{k: hyp[k] for k in DECAY_DEFAULTS if k in hyp}}
             self.o2m_start, self.o2m_final = float(decay["o2m"]), float(decay["final_o2m"])
@@ -96,7 +95,8 @@ class DualAssignmentLoss(nn.Module):
                 "tal_topk2": int(decay["one2one_topk2"]),
             }  # fmt: skip
         self.one2one = DetectionLoss(nc, reg_max, strides, one2one)
-        self.weights = (1.0, 1.0) if self.mode == "sum" else (self.o2m_start, 1 - self.o2m_start)
+        self.weights = (1.0, 1.0)  # (one-to-many, one-to-one); decay: set_epoch(0) sets 0.8 / 0.2
+        self.set_epoch(0, 1)
 
     @classmethod
     def from_head(cls, head: nn.Module, hyp: Mapping[str, Any] | None = None) -> DualAssignmentLoss:
