@@ -11,7 +11,8 @@ the oracle) are printed under the table when the learned policy runs.
 Usage::
 
     python benchmarks/active_closed_loop.py --weights runs/active/r18/weights/best.pt \\
-        [--episodes 200] [--seed 1] [--workers 2] [--detector DET.pt] [--md closed_loop.md]
+        [--episodes 200] [--seed 1] [--workers 2] [--detector DET.pt] [--md closed_loop.md] \
+        [--tta] [--policies learned oracle]
     python benchmarks/active_closed_loop.py --episodes 50      # baselines only (no model)
 """
 
@@ -55,6 +56,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--max-moves", type=int, default=6)
     p.add_argument("--imgsz", type=int, default=320)
     p.add_argument("--robot", action="store_true", help="camera on the Panda (IK refusals)")
+    p.add_argument("--tta", action="store_true", help="learned: average with the mirrored crop")
+    p.add_argument("--policies", nargs="+", help="policies to run (default all)")
     p.add_argument("--json", help="metrics JSON (default: next to --md, or none)")
     p.add_argument("--md", type=Path, help="also write the report here")
     args = p.parse_args(argv)
@@ -66,13 +69,14 @@ def main(argv: list[str] | None = None) -> int:
     results = evaluate(
         args.episodes, args.seed, weights=args.weights, detector=args.detector,
         sim_config=SimConfig(image_size=args.imgsz, robot=args.robot), env=env,
-        workers=args.workers, json_path=json_path,
+        workers=args.workers, json_path=json_path, tta=args.tta, policies=args.policies,
     )  # fmt: skip
     wall = time.perf_counter() - t0
     perception = "ground-truth perception" if args.detector is None else f"detector {args.detector}"
     text = "\n".join([
         f"# Closed loop: {args.episodes} episodes, seed {args.seed}, {perception}, "
-        f"at most {args.max_moves} moves{', Panda IK' if args.robot else ''}",
+        f"at most {args.max_moves} moves{', Panda IK' if args.robot else ''}"
+        f"{', learned with flip TTA' if args.tta else ''}",
         "",
         format_table(results),
         "",

@@ -184,6 +184,9 @@ class DirectionPredictor:
             :class:`OnnxDirection` (run by ONNX Runtime: about twice as fast on this CPU,
             ``benchmarks/direction_speed.py``).
         device: Where a torch model runs (``cpu``, ``cuda``, ``0``).
+        tta: Test-time augmentation: also predict on the mirrored crop (its ``x`` steps
+            negated, as the training flips do) and average the two, at twice the inference
+            cost (``benchmarks/active_closed_loop.py --tta`` measures what it buys).
 
     Example:
         >>> predictor = DirectionPredictor.from_checkpoint("best.onnx")  # doctest: +SKIP
@@ -192,9 +195,13 @@ class DirectionPredictor:
     """
 
     def __init__(
-        self, model: DirectionModel | OnnxDirection, device: str | torch.device = "cpu"
+        self,
+        model: DirectionModel | OnnxDirection,
+        device: str | torch.device = "cpu",
+        tta: bool = False,
     ) -> None:
         self.device = resolve_device(device)
+        self.tta = bool(tta)
         self.runtime = "onnx" if isinstance(model, OnnxDirection) else "torch"
         self.model = model if self.runtime == "onnx" else model.to(self.device).eval()
         self.imgsz, self.crop_scale = model.imgsz, model.crop_scale
@@ -202,14 +209,18 @@ class DirectionPredictor:
 
     @classmethod
     def from_checkpoint(
-        cls, path: str | Path, device: str | torch.device = "cpu", threads: int | None = None
+        cls,
+        path: str | Path,
+        device: str | torch.device = "cpu",
+        threads: int | None = None,
+        tta: bool = False,
     ) -> DirectionPredictor:
         """Load a direction run's ``weights/best.pt`` (:func:`load_direction_checkpoint`), or
         its ONNX export (``best.onnx``: ONNX Runtime on the CPU, ``threads`` intra-op threads).
         """
         if str(path).lower().endswith(".onnx"):
-            return cls(OnnxDirection(path, threads))
-        return cls(direction_model_from_checkpoint(path), device)
+            return cls(OnnxDirection(path, threads), tta=tta)
+        return cls(direction_model_from_checkpoint(path), device, tta)
 
     def crops(self, images: Sequence[np.ndarray], boxes: Sequence[Any] | None = None) -> np.ndarray:
         """``[N, S, S, 3]`` uint8 target crops (``boxes[i]`` may be ``None``: the whole frame)."""
@@ -231,13 +242,20 @@ class DirectionPredictor:
         """
         if len(images) == 0:
             return np.zeros((0, self.steps, 3))
+        n = len(images)
         x = to_tensor(self.crops(images, boxes))
+        if self.tta:
+            x = torch.cat([x, x.flip(-1)])
         if self.runtime == "onnx":
             out = np.asarray(self.model(x.numpy()), np.float64)
         else:
             grid = self.model(x.to(self.device)).float().cpu().numpy()
             out = grid.astype(np.float64) * self.label_scale_mm
-        return out.reshape(len(images), self.steps, 3)
+        out = out.reshape(len(x), self.steps, 3)
+        if self.tta:  # the mirrored crop's steps, mirrored back (x right <-> left)
+            mirrored = out[n:] * np.array([-1.0, 1.0, 1.0])
+            out = (out[:n] + mirrored) / 2
+        return out
 
     def predict(self, rgb: np.ndarray, box: Sequence[float] | None = None) -> np.ndarray:
         """The next ``steps`` moves ``[steps, 3]`` in mm (row 0: the next move) for the fruit

@@ -42,11 +42,11 @@ from fruitnet.active.policies import POLICIES, make_policy, run_episode
 __all__ = ["EvalSettings", "evaluate", "format_table", "summarize", "wilson_interval"]
 
 
-def default_predictor_factory(weights: str, device: str = "cpu") -> Any:
-    """The direction model of a checkpoint (contract C)."""
+def default_predictor_factory(weights: str, device: str = "cpu", tta: bool = False) -> Any:
+    """The direction model of a checkpoint (contract C); ``tta``: with the mirrored crop."""
     from fruitnet.active.direction import DirectionPredictor
 
-    return DirectionPredictor.from_checkpoint(weights, device=device)
+    return DirectionPredictor.from_checkpoint(weights, device=device, tta=tta)
 
 
 @dataclass
@@ -65,7 +65,8 @@ class EvalSettings:
         greedy_connectivity: Neighbours greedy probes (26 or 6).
         device: Where the models run.
         sim_factory: ``SimConfig dict -> simulator``.
-        predictor_factory: ``(weights, device) -> direction predictor``.
+        predictor_factory: ``(weights, device, tta) -> direction predictor``.
+        tta: The learned policy's predictor also sees the mirrored crop.
     """
 
     seed: int
@@ -80,6 +81,7 @@ class EvalSettings:
     device: str = "cpu"
     sim_factory: Callable[[dict], Any] = default_sim_factory
     predictor_factory: Callable[..., Any] = default_predictor_factory
+    tta: bool = False
 
 
 def _init(settings: EvalSettings, threads: int | None) -> None:
@@ -94,7 +96,8 @@ def _init(settings: EvalSettings, threads: int | None) -> None:
         perception = DetectorPerception.from_weights(settings.detector, device=settings.device)
     predictor = None
     if "learned" in settings.policies:
-        predictor = settings.predictor_factory(settings.weights, device=settings.device)
+        predictor = settings.predictor_factory(settings.weights, device=settings.device,
+                                               tta=settings.tta)  # fmt: skip
     policies = {
         name: make_policy(name, predictor=predictor, grid=settings.grid,
                           score=settings.oracle_score,
@@ -199,6 +202,7 @@ def evaluate(
     log: Callable[[str], None] | None = None,
     sim_factory: Callable[[dict], Any] = default_sim_factory,
     predictor_factory: Callable[..., Any] = default_predictor_factory,
+    tta: bool = False,
 ) -> dict[str, dict]:
     """Play ``episodes`` episodes with every policy; per-policy metrics.
 
@@ -221,6 +225,8 @@ def evaluate(
         log: Where messages go (default stderr).
         sim_factory: Builds a simulator from a ``SimConfig`` dict.
         predictor_factory: Loads the direction model.
+        tta: Test-time augmentation for the learned policy: each prediction averages the crop's
+            and its mirror image's (:class:`~fruitnet.active.direction.DirectionPredictor`).
 
     Returns:
         ``{policy: metrics}`` in the order of ``policies``.
@@ -253,7 +259,7 @@ def evaluate(
     settings = EvalSettings(
         int(seed), tuple(names), sim, env, None if weights is None else str(weights),
         None if detector is None else str(detector), ViewGrid(), oracle_score,
-        greedy_connectivity, device, sim_factory, predictor_factory,
+        greedy_connectivity, device, sim_factory, predictor_factory, bool(tta),
     )  # fmt: skip
     threads = max(1, (os.cpu_count() or 1) // max(workers, 1))
     t0 = time.perf_counter()
@@ -270,6 +276,7 @@ def evaluate(
             "episodes": episodes,
             "perception": "ground-truth" if detector is None else str(detector),
             "weights": settings.weights,
+            "tta": settings.tta,
             "env": {"max_moves": env.max_moves, "step_mm": env.step_mm,
                     "stop_needs_occlusion": env.stop_needs_occlusion,
                     "min_start_visible": env.min_start_visible, "probe_size": env.probe_size,

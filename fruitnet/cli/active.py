@@ -98,6 +98,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     e.add_argument("--policies", nargs="+", metavar="P",
                    help="policies to run (space or comma separated; default all: learned stay "
                    "random scan greedy oracle)")  # fmt: skip
+    e.add_argument("--tta", action="store_true", help="the learned policy also predicts on the "
+                   "mirrored crop and averages (twice the model time)")  # fmt: skip
     e.add_argument("--max-moves", type=int, default=6, help="move budget per episode")
     e.add_argument("--workers", type=int, default=1, help="processes (episodes split among them)")
     e.add_argument(
@@ -197,7 +199,7 @@ def _eval(args: argparse.Namespace) -> int:
         args.episodes, args.seed, policies=_policies(args.policies), weights=args.weights,
         detector=args.detector, sim_config=_sim_config(args), env=env, workers=args.workers,
         json_path=args.json, greedy_connectivity=args.greedy_neighbours, device=args.device,
-        progress=not args.no_progress,
+        progress=not args.no_progress, tta=args.tta,
     )  # fmt: skip
     perception = "ground truth" if args.detector is None else f"detector {args.detector}"
     print(f"{args.episodes} episodes, seed {args.seed}, {perception}, at most {args.max_moves} "

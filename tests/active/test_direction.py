@@ -235,6 +235,28 @@ def test_the_predictor_crops_each_fruit_and_returns_millimetres():
         predictor.predict_batch([rgb, rgb], [None])
 
 
+def test_flip_tta_averages_the_crop_and_its_mirror_image_with_x_mirrored_back():
+    torch.manual_seed(0)
+    model = build_direction_model(TINY).eval()
+    plain, tta = DirectionPredictor(model), DirectionPredictor(model, tta=True)
+    rgb = np.random.default_rng(2).integers(0, 255, (120, 160, 3), dtype=np.uint8)
+    boxes = [[20, 30, 60, 70], [100, 10, 150, 40]]
+    crops = to_tensor(plain.crops([rgb] * 2, boxes))
+    with torch.no_grad():
+        mirrored = model(crops.flip(-1)).numpy().reshape(2, 3, 3) * 30.0
+    mirrored[..., 0] *= -1  # a step right in the mirror image is a step left
+    want = (plain.predict_batch([rgb] * 2, boxes) + mirrored) / 2
+    got = tta.predict_batch([rgb] * 2, boxes)
+    np.testing.assert_allclose(got, want, rtol=1e-5, atol=1e-5)
+    assert not np.allclose(got, plain.predict_batch([rgb] * 2, boxes), atol=1e-3)
+    # a mirrored frame gives the mirrored answer exactly (x negated, y and z the same)
+    flipped = np.ascontiguousarray(rgb[:, ::-1])
+    flipped_boxes = [[160 - b[2], b[1], 160 - b[0], b[3]] for b in boxes]
+    back = tta.predict_batch([flipped] * 2, flipped_boxes) * np.array([-1.0, 1.0, 1.0])
+    np.testing.assert_allclose(back, got, rtol=1e-4, atol=1e-4)
+    assert tta.predict_batch([], None).shape == (0, 3, 3)
+
+
 def onnx_matches_torch(model, path, size):
     ort = pytest.importorskip("onnxruntime")
     session = ort.InferenceSession(str(path), providers=["CPUExecutionProvider"])

@@ -21,7 +21,7 @@ class TowardClearPredictor:
         return np.array([[30.0, 0, 0], [0, 0, 0], [0, 0, 0]])
 
 
-def fake_predictor(weights, device="cpu"):
+def fake_predictor(weights, device="cpu", tta=False):
     return TowardClearPredictor()
 
 
@@ -115,3 +115,21 @@ def test_real_simulator_two_workers_match_one_and_oracle_bounds_the_lattice_poli
     assert stable(one) == stable(two)
     for name in ("stay", "random", "scan", "greedy"):
         assert one["oracle"]["success_rate"] >= one[name]["success_rate"], name
+
+
+def test_tta_reaches_the_predictor_factory_and_the_episode_record(fake_sim_class, tmp_path):
+    weights = tmp_path / "direction.pt"
+    weights.write_bytes(b"stand-in")
+    calls = []
+
+    def factory(path, device="cpu", tta=False):
+        calls.append((str(path), device, tta))
+        return TowardClearPredictor()
+
+    for tta in (False, True):
+        out = tmp_path / f"tta{tta}.json"
+        evaluate(2, 0, policies=["learned"], weights=weights, progress=False, json_path=out,
+                 sim_factory=lambda cfg: fake_sim_class(), predictor_factory=factory,
+                 log=lambda m: None, tta=tta)  # fmt: skip
+        assert json.loads(out.with_name(f"tta{tta}.episodes.json").read_text())["tta"] is tta
+    assert calls == [(str(weights), "cpu", False), (str(weights), "cpu", True)]
