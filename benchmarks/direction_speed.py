@@ -10,11 +10,12 @@ no spinning, the same thread count). The two take turns in blocks of 10 runs aft
 gives medians in ms per frame and the process CPU time per frame (all threads; hardly changed by
 other processes, unlike wall time on a shared machine). ``crop`` is
 :func:`~fruitnet.active.crop.target_crop` of a fruit in a 320² frame (the same for every model
-at one size). The issue's target: ≤ 20 ms per frame.
+at one size). The issue's target: ≤ 20 ms per frame. ``--tta`` times what
+``DirectionPredictor(tta=True)`` runs per fruit: the crop and its mirror image as one batch of 2.
 
 Usage:
     python benchmarks/direction_speed.py [--configs direction-resnet18.yaml ...] [--runs 50]
-        [--threads N (default: this machine's cores)] [--detector best.pt] [--md out.md]
+        [--threads N (default: this machine's cores)] [--detector best.pt] [--tta] [--md out.md]
 """
 
 from __future__ import annotations
@@ -66,6 +67,8 @@ def time_one(name: str, args, tmp: Path) -> dict:
     frame = rng.integers(0, 255, (320, 320, 3), dtype=np.uint8)
     box = [130.0, 120.0, 190.0, 185.0]
     x = to_tensor(target_crop(frame, box, model.crop_scale, size))
+    if args.tta:  # the crop and its mirror image, as DirectionPredictor(tta=True) runs them
+        x = torch.cat([x, x.flip(-1)])
     path = export_direction(model, tmp / f"{Path(name).stem}.onnx")
     session = ort.InferenceSession(str(path), sess_options=session_options(args.threads, False),
                                    providers=["CPUExecutionProvider"])  # fmt: skip
@@ -106,11 +109,12 @@ def _arch(model) -> str:
     return getattr(first, "arch", None) or type(first).__name__
 
 
-def table(rows: list[dict], threads: int, runs: int) -> str:
+def table(rows: list[dict], threads: int, runs: int, tta: bool = False) -> str:
     from fruitnet.device import available_cores
 
     lines = [
-        f"Direction model per frame (batch 1, median of {runs}, {threads} threads, "
+        f"Direction model per frame ({'batch 2: crop + mirror (--tta)' if tta else 'batch 1'}, "
+        f"median of {runs}, {threads} threads, "
         f"{platform.processor() or platform.machine()}, load average {os.getloadavg()[0]:.1f} "
         f"on {available_cores()} cores); target <= {TARGET_MS:g} ms",
         "",
@@ -141,6 +145,7 @@ def main() -> int:
     p.add_argument("--warmup", type=int, default=10)
     p.add_argument("--threads", type=int, default=available_cores())
     p.add_argument("--detector", help="detector checkpoint for direction-detector.yaml")
+    p.add_argument("--tta", action="store_true", help="time the crop and its mirror (batch 2)")
     p.add_argument("--md", type=Path, help="also write the table to this file")
     args = p.parse_args()
     os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")  # before torch: as the fruitnet command
@@ -153,7 +158,7 @@ def main() -> int:
             rows.append(time_one(name, args, Path(tmp)))
             print(f"{name}: torch {rows[-1]['torch']:.1f} ms, ORT {rows[-1]['ort']:.1f} ms",
                   flush=True)  # fmt: skip
-    return publish(table(rows, args.threads, args.runs), args.md)
+    return publish(table(rows, args.threads, args.runs, args.tta), args.md)
 
 
 if __name__ == "__main__":

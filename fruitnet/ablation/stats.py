@@ -5,17 +5,18 @@
   (``scipy.stats.t``). One value gives the value alone (no std, no interval).
 * :func:`paired_test`: the difference of a variant to the baseline over the samples both have
   (the same seeds; for FPS the same seed and timing round) and the two-sided paired t-test
-  ``scipy.stats.ttest_rel``. Pairing removes what a seed does to every variant alike (its
-  initialisation, its data order), so it detects smaller differences than comparing two means.
-  Fewer than two pairs give no test.
+  ``scipy.stats.ttest_rel``, with the 95 % confidence interval of the mean difference from the
+  same test (``confidence_interval``: ``d̄ ± t(0.975, n-1) · s_d / √n``). Pairing removes what a
+  seed does to every variant alike (its initialisation, its data order), so it detects smaller
+  differences than comparing two means. Fewer than two pairs give no test.
 
 Example:
     >>> s = summarize([0.80, 0.90])
     >>> round(s.mean, 3), round(s.std, 4), [round(v, 3) for v in s.ci]
     (0.85, 0.0707, [0.215, 1.485])
     >>> t = paired_test({0: 0.81, 1: 0.92, 2: 0.86}, {0: 0.80, 1: 0.90, 2: 0.85})
-    >>> round(t.diff, 4), round(t.p, 3), t.significant
-    (0.0133, 0.057, False)
+    >>> round(t.diff, 4), round(t.p, 3), t.significant, [round(v, 4) for v in t.ci]
+    (0.0133, 0.057, False, [-0.001, 0.0277])
 """
 
 from __future__ import annotations
@@ -47,14 +48,17 @@ class Summary:
 
 @dataclass(frozen=True)
 class Paired:
-    """Variant minus baseline over ``n`` paired samples, with the paired t-test's p-value.
+    """Variant minus baseline over ``n`` paired samples, with the paired t-test's p-value and
+    the 95 % confidence interval of the mean difference.
 
-    ``p`` is ``None`` when every difference is zero (the test is undefined: nothing differs).
+    ``p`` and ``ci`` are ``None`` when every difference is zero (the test is undefined: nothing
+    differs); a constant non-zero difference has ``p`` 0 and the interval ``(diff, diff)``.
     """
 
     diff: float
     n: int
     p: float | None
+    ci: tuple[float, float] | None = None
 
     @property
     def significant(self) -> bool:
@@ -109,5 +113,9 @@ def paired_test(
         return Paired(diff, len(pairs), None)
     with warnings.catch_warnings(), np.errstate(all="ignore"):
         warnings.simplefilter("ignore", RuntimeWarning)  # near-constant differences
-        p = float(stats.ttest_rel(a, b).pvalue)
-    return Paired(diff, len(pairs), p if math.isfinite(p) else None)
+        test = stats.ttest_rel(a, b)
+        p = float(test.pvalue)
+        low, high = (float(v) for v in test.confidence_interval(CONFIDENCE))
+    if not (math.isfinite(low) and math.isfinite(high)):  # constant difference: no spread
+        low = high = diff
+    return Paired(diff, len(pairs), p if math.isfinite(p) else None, (low, high))

@@ -8,10 +8,10 @@ benchmarked runtime — Zhang et al., Sensors 2026, Table 2 / Zhuang et al., Hor
 With two or more seeds a cell is ``mean ± sample std``, marked ``*`` where the variant differs
 from the baseline (paired t-test over seeds, :mod:`fruitnet.ablation.stats`), and two more tables
 follow: the 95 % confidence interval of each mean and each variant's difference to the baseline
-with its p-value. FPS samples are the timing rounds of every seed (``--rebench`` times all trials
+with its own 95 % interval and p-value. FPS samples are the timing rounds of every seed (``--rebench`` times all trials
 side by side, ``benchmark.repeats`` rounds), paired by seed and round. ``results.csv`` keeps one
 row per trial (variant × seed), ``results_summary.csv`` one row per variant and column with
-n, mean, std, CI, difference and p.
+n, mean, std, CI, difference, the difference's CI and p.
 """
 
 from __future__ import annotations
@@ -203,9 +203,10 @@ def to_markdown(spec: dict[str, Any], rows: list[dict[str, Any]]) -> str:
         diffs = [_lead(r, lead) + [_diff(r, k) for _, k in stat_cols]
                  for r in rows if not r["baseline"]]  # fmt: skip
         base = next((r["variant"] for r in rows if r["baseline"]), "baseline")
-        lines += ["", f"Difference to {base} (variant − {base}, mean over paired seeds) and p of "
-                  f"the {TEST_NAME}; * = p < {ALPHA:g}; – = no test (fewer than 2 pairs, or "
-                  "no difference in any pair):", ""]  # fmt: skip
+        lines += ["", f"Difference to {base} (variant − {base}, mean over paired seeds), its "
+                  f"{CONFIDENCE:.0%} confidence interval and p of the {TEST_NAME}; "
+                  f"* = p < {ALPHA:g}; – = no test (fewer than 2 pairs, or no difference in "
+                  "any pair):", ""]  # fmt: skip
         lines += _markdown_table(head, diffs)
     return "\n".join(lines) + "\n"
 
@@ -226,7 +227,11 @@ def _diff(row: dict[str, Any], key: str) -> str:
     if paired is None:
         return "–"
     mark = " *" if paired.significant else ""
-    return f"{_number(paired.diff, key, sign=True)} (p {_p(paired.p)}){mark}"
+    ci = ""
+    if paired.p is not None:
+        low, high = (_number(v, key, sign=True) for v in paired.ci)
+        ci = f" [{low}, {high}]"
+    return f"{_number(paired.diff, key, sign=True)}{ci} (p {_p(paired.p)}){mark}"
 
 
 def _num(value: float | None) -> str:
@@ -277,7 +282,8 @@ def write_tables(spec, variants, results, out: Path) -> tuple[Path, Path]:
     with (Path(out) / "results_summary.csv").open("w", newline="") as fh:
         writer = csv.writer(fh)
         writer.writerow(["variant", "column", "n", "mean", "std", "ci_low", "ci_high",
-                         "diff_to_baseline", "p", "significant"])  # fmt: skip
+                         "diff_to_baseline", "diff_ci_low", "diff_ci_high", "p",
+                         "significant"])  # fmt: skip
         for row in rows:
             for title, key in columns(spec, rows):
                 s = row["stats"].get(key)
@@ -285,7 +291,9 @@ def write_tables(spec, variants, results, out: Path) -> tuple[Path, Path]:
                     continue
                 d = row["diff"].get(key)
                 ci = s.ci or (None, None)
+                dci = (d and d.ci) or (None, None)
                 writer.writerow([row["variant"], title, s.n, _num(s.mean), _num(s.std),
-                                 _num(ci[0]), _num(ci[1]), _num(d and d.diff),
-                                 _num(d and d.p), "" if d is None else d.significant])  # fmt: skip
+                                 _num(ci[0]), _num(ci[1]), _num(d and d.diff), _num(dci[0]),
+                                 _num(dci[1]), _num(d and d.p),
+                                 "" if d is None else d.significant])  # fmt: skip
     return md, path

@@ -58,8 +58,14 @@ def test_several_seeds_give_mean_std_interval_and_marked_paired_differences():
     assert f"| baseline | × | [0.500, 0.500] | [{0.45 - half:.3f}, {0.45 + half:.3f}] |" in table
     assert "95% confidence interval of the mean (Student's t, scipy.stats.t" in table
     diff = _row(table, "| +SE |", after=2)
-    assert diff.startswith("| +SE | ✓ | +0.000 (p –) | +0.103 (p 0.001) * | +0.013 (p 0.057) |")
-    assert diff.endswith("| -1.0 (p < 0.001) * |")
+    # the interval of the mean difference: d̄ ± t(0.975, 2) · s_d / √3, s_d = 0.01 / √3
+    d_half = 4.302653 * (0.01 / 3**0.5) / 3**0.5
+    assert diff.startswith(
+        f"| +SE | ✓ | +0.000 (p –) | +0.103 [{0.31 / 3 - d_half:+.3f}, {0.31 / 3 + d_half:+.3f}]"
+        f" (p 0.001) * | +0.013 [{0.04 / 3 - d_half:+.3f}, {0.04 / 3 + d_half:+.3f}] (p 0.057) |"
+    )
+    assert "+0.013 [-0.001, +0.028] (p 0.057)" in diff  # the interval holds 0: not significant
+    assert diff.endswith("| -1.0 [-1.0, -1.0] (p < 0.001) * |")  # constant: no spread
     assert "paired t-test (scipy.stats.ttest_rel, two-sided)" in table
     assert "mean ± sample std over seeds, * = differs from the baseline" in table
     assert "timed side by side (--rebench, 2 rounds per trial" in table
@@ -79,7 +85,7 @@ def test_one_seed_shows_plain_values_and_no_test():
     assert _row(table, "| +SE |").startswith("| +SE | ✓ | 0.500 | 0.500 | 0.810 | 0.405 | 0.600 |")
     assert _row(table, "| +SE |").endswith("| 3,011,043 | 50.0 ± 1.4 * |")
     assert _row(table, "| Network |", after=1) == "| Network | SE | FPS (torch) |"
-    assert _row(table, "| +SE |", after=2) == "| +SE | ✓ | -1.0 (p < 0.001) * |"
+    assert _row(table, "| +SE |", after=2) == "| +SE | ✓ | -1.0 [-1.0, -1.0] (p < 0.001) * |"
     assert "mean ± sample std over seeds" not in table
 
 
@@ -105,6 +111,9 @@ def test_failed_trials_are_listed_and_the_csv_keeps_one_row_per_seed(tmp_path):
         summary = {(r["variant"], r["column"]): r for r in csv.DictReader(fh)}
     r = summary[("+SE", "R")]
     assert r["n"] == "3" and float(r["diff_to_baseline"]) == pytest.approx(0.31 / 3)
+    d_half = 4.302653 * (0.01 / 3**0.5) / 3**0.5
+    assert float(r["diff_ci_low"]) == pytest.approx(0.31 / 3 - d_half, abs=1e-6)
+    assert float(r["diff_ci_high"]) == pytest.approx(0.31 / 3 + d_half, abs=1e-6)
     assert float(r["p"]) == pytest.approx(1 - 31 / (2 + 31**2) ** 0.5)
     assert r["significant"] == "True"
     assert summary[("baseline", "R")]["p"] == "" and summary[("baseline", "Parameters")]["n"] == "1"
