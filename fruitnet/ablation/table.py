@@ -8,10 +8,10 @@ benchmarked runtime — Zhang et al., Sensors 2026, Table 2 / Zhuang et al., Hor
 With two or more seeds a cell is ``mean ± sample std``, marked ``*`` where the variant differs
 from the baseline (paired t-test over seeds, :mod:`fruitnet.ablation.stats`), and two more tables
 follow: the 95 % confidence interval of each mean and each variant's difference to the baseline
-with its own 95 % interval and p-value. FPS samples are the timing rounds of every seed (``--rebench`` times all trials
-side by side, ``benchmark.repeats`` rounds), paired by seed and round. ``results.csv`` keeps one
-row per trial (variant × seed), ``results_summary.csv`` one row per variant and column with
-n, mean, std, CI, difference, the difference's CI and p.
+with its own 95 % interval and p-value. FPS samples are the timing rounds of every seed
+(``--rebench`` times all trials side by side, ``benchmark.repeats`` rounds), paired by seed and
+round. ``results.csv`` keeps one row per trial (variant × seed), ``results_summary.csv`` one row
+per variant and column with n, mean, std, CI, difference, the difference's CI and p.
 """
 
 from __future__ import annotations
