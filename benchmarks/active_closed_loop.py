@@ -11,7 +11,7 @@ the oracle) are printed under the table when the learned policy runs.
 Usage::
 
     python benchmarks/active_closed_loop.py --weights runs/active/r18/weights/best.pt \\
-        [--episodes 200] [--seed 1] [--workers 2] [--detector DET.pt] [--md closed_loop.md] \
+        [--episodes 200] [--seed 1] [--workers 2] [--detector DET.pt] [--md closed_loop.md] \\
         [--tta] [--policies learned oracle]
     python benchmarks/active_closed_loop.py --episodes 50      # baselines only (no model)
 """
