@@ -2,9 +2,11 @@
 
 Sample ``i`` of seed ``S`` is episode ``i`` of the ``collect`` seed stream
 (:func:`fruitnet.active.env.make_episode`): a new procedural scene and a target whose start
-view triggers exploration. The 5 × 5 × 3 grid around the start pose is rendered and scored
-(:mod:`fruitnet.active.grid`; unreachable views score NaN), the best view gives the label
-(:func:`~fruitnet.active.grid.direction_label`) and the start view is saved at full size.
+view triggers exploration (``start="unsatisfied"``: any view short of the stop rule, so that the
+data also covers the views the closed loop passes through on its way). The 5 × 5 × 3 grid
+around the start pose is rendered and scored (:mod:`fruitnet.active.grid`; unreachable views
+score NaN), the best view gives the label (:func:`~fruitnet.active.grid.direction_label`) and the
+start view is saved at full size.
 
 Views are scored at a reduced render size (``score_size``, 128 px by default) with only the
 target's masks, which is what makes thousands of samples affordable (measured against 320 px
@@ -121,6 +123,7 @@ class CollectSettings:
                 "explore_confidence": self.env.params.explore_confidence,
                 "explore_occlusion": self.env.params.explore_occlusion,
                 "min_start_visible": self.env.min_start_visible,
+                "start": self.env.start,
             },
             "step_mm": self.env.step_mm,
             "steps": 3,
@@ -246,6 +249,8 @@ def _check_resume(out: Path, manifest: dict) -> None:
         if not path.is_file():
             continue
         old = json.loads(path.read_text())
+        if isinstance(old.get("trigger"), dict):  # written before the start rule was recorded
+            old["trigger"].setdefault("start", "trigger")
         old = {k: old.get(k) for k in manifest}
         if old != manifest:
             diff = sorted(k for k in manifest if old.get(k) != manifest[k])
@@ -268,6 +273,7 @@ def collect(
     grid: ViewGrid | None = None,
     params: PerceptionParams | None = None,
     env: EnvConfig | None = None,
+    start: str | None = None,
     progress: bool = True,
     sim_factory: Callable[[dict], Any] = default_sim_factory,
 ) -> Path:
@@ -286,6 +292,8 @@ def collect(
         grid: Viewpoint grid (default 5 × 5 × 3 at 30 mm).
         params: Trigger thresholds (default the seed's).
         env: Episode rules (``params`` replaces its thresholds when given).
+        start: Start views: ``"trigger"`` (the seed's rule, default) or ``"unsatisfied"``
+            (any view short of the stop rule); replaces ``env.start`` when given.
         progress: Show a progress bar.
         sim_factory: Builds a simulator from a ``SimConfig`` dict in each worker.
 
@@ -308,8 +316,9 @@ def collect(
         raise ValueError(f"collect: detector weights {detector} not found")
     grid = grid or ViewGrid()
     env = env or EnvConfig()
-    if params is not None:
-        env = EnvConfig(**{**env.__dict__, "params": params})
+    if params is not None or start is not None:
+        env = EnvConfig(**{**env.__dict__, "params": params or env.params,
+                           "start": start or env.start})  # fmt: skip
     if moves_needed(np.abs(grid.offsets).max(0), env.step_mm) > 3:
         raise ValueError(f"collect: grid {grid.to_dict()} reaches farther than 3 steps of "
                          f"±{env.step_mm:g} mm")  # fmt: skip

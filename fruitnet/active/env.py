@@ -29,6 +29,7 @@ from fruitnet.active.perception import Observation, Perception
 from fruitnet.harvest.perception import Action, PerceptionParams, decide
 
 __all__ = [
+    "START_RULES",
     "STREAMS",
     "ActiveEnv",
     "EnvConfig",
@@ -37,6 +38,10 @@ __all__ = [
     "derive_seed",
     "make_episode",
 ]
+
+
+#: :attr:`EnvConfig.start` values.
+START_RULES = ("trigger", "unsatisfied")
 
 
 def derive_seed(*keys: int) -> int:
@@ -63,6 +68,10 @@ class EnvConfig:
             moving on the 30 mm lattice; ``None``: unbounded.
         scene_tries: Scenes tried per episode before giving up (each with a new scene seed).
         target_tries: Targets tried per scene.
+        start: Which start views an episode may begin from: ``"trigger"`` (the seed's rule:
+            the view triggers exploration) or ``"unsatisfied"`` (any view short of the stop
+            rule: every state in which the closed loop still moves, e.g. visible 0.6–0.8, which
+            the trigger rule never starts from).
     """
 
     params: PerceptionParams = field(default_factory=PerceptionParams)
@@ -74,8 +83,13 @@ class EnvConfig:
     workspace_mm: tuple[float, float, float] | None = (60.0, 60.0, 30.0)
     scene_tries: int = 20
     target_tries: int = 8
+    start: str = "trigger"
 
     def __post_init__(self) -> None:
+        if self.start not in START_RULES:
+            raise ValueError(
+                f"EnvConfig: start must be one of {', '.join(START_RULES)}, got {self.start!r}"
+            )
         if self.max_moves < 0:
             raise ValueError(f"EnvConfig: max_moves must be >= 0, got {self.max_moves}")
         if not (math.isfinite(self.step_mm) and self.step_mm > 0):
@@ -93,6 +107,10 @@ class EnvConfig:
     def triggers(self, obs: Observation) -> bool:
         """Whether a view starts exploration (the seed's rule)."""
         return decide(obs.confidence, obs.occlusion, False, self.params).action == Action.EXPLORE
+
+    def starts(self, obs: Observation) -> bool:
+        """Whether an episode may begin from a view (:attr:`start`)."""
+        return self.triggers(obs) if self.start == "trigger" else not self.satisfied(obs)
 
     def satisfied(self, obs: Observation) -> bool:
         """Whether a view meets the stop (success) condition."""
@@ -157,11 +175,12 @@ def make_episode(
             if not sim.reachable(pose):
                 continue
             frame, obs = perception.look(sim, pose, target)
-            if obs.visible_fraction >= cfg.min_start_visible and cfg.triggers(obs):
+            if obs.visible_fraction >= cfg.min_start_visible and cfg.starts(obs):
                 return Episode(index, seed, scene_seed, target, pose), frame, obs
     raise ValueError(
-        f"episode {index} of seed {seed}: no fruit whose start view triggers exploration in "
-        f"{cfg.scene_tries} scenes; check the scene config or the trigger thresholds"
+        f"episode {index} of seed {seed}: no fruit whose start view "
+        f"{'triggers exploration' if cfg.start == 'trigger' else 'falls short of the stop rule'}"
+        f" in {cfg.scene_tries} scenes; check the scene config or the trigger thresholds"
     )
 
 

@@ -58,6 +58,13 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     )
     c.add_argument("--detector", help="fruitnet detector weights (view confidence and trigger)")
     c.add_argument(
+        "--start",
+        choices=("trigger", "unsatisfied"),
+        default="trigger",
+        help="start views: those that trigger exploration (the seed's rule) or any view short "
+        "of the stop rule (also the views the closed loop passes through)",
+    )
+    c.add_argument(
         "--score-size",
         type=int,
         default=128,
@@ -148,7 +155,7 @@ def _collect(args: argparse.Namespace) -> int:
     before = len(finished_samples(args.out, args.n)) if Path(args.out).is_dir() else 0
     t0 = time.perf_counter()
     path = collect(args.out, args.n, args.seed, workers=args.workers, score=args.score,
-                   score_size=args.score_size, detector=args.detector,
+                   score_size=args.score_size, detector=args.detector, start=args.start,
                    sim_config=_sim_config(args), progress=not args.no_progress)  # fmt: skip
     dt = time.perf_counter() - t0
     new = args.n - before

@@ -80,6 +80,23 @@ def test_same_seed_same_dataset_resume_and_refusal(gather, tmp_path):
         gather(tmp_path / "file")
 
 
+def test_start_rule_is_recorded_refused_on_resume_and_old_manifests_resume(gather, tmp_path):
+    path = gather(tmp_path / "u", n=3, seed=4, start="unsatisfied")
+    assert json.loads(path.read_text())["trigger"]["start"] == "unsatisfied"
+    for label in labels(tmp_path / "u", 3):  # short of the stop rule (visible 0.8, occl. 0.4)
+        assert label["visible_fraction"] < 0.8 or label["occlusion"] > 0.4
+    with pytest.raises(ValueError, match="other settings .*trigger"):
+        gather(tmp_path / "u", n=4, seed=4)  # the seed's rule is another dataset
+    with pytest.raises(ValueError, match="start must be one of"):
+        gather(tmp_path / "v", start="everything")
+    # a folder from before the start rule was recorded is the seed's rule and resumes
+    path = gather(tmp_path / "old", n=2, seed=4)
+    manifest = json.loads(path.read_text())
+    del manifest["trigger"]["start"]
+    path.write_text(json.dumps(manifest))
+    assert json.loads(gather(tmp_path / "old", n=3, seed=4).read_text())["collected"] == 1
+
+
 def test_unreachable_views_score_nan_and_are_never_the_label(gather, tmp_path):
     # no viewpoint more than 20 mm to the right of the target's x (fruit k at x = 0.2 k)
     gather(tmp_path / "r", n=3, forbidden=lambda pose: (pose.position[0] + 0.1) % 0.2 > 0.12)

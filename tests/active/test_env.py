@@ -28,6 +28,23 @@ def test_trigger_and_stop_rules_follow_the_perception_params():
         EnvConfig(max_moves=-1)
 
 
+def test_start_rule_trigger_or_anything_short_of_the_stop_rule():
+    seed, loop = EnvConfig(), EnvConfig(start="unsatisfied")
+    cases = [(obs(0.5, 0.5), True, True), (obs(0.7, 0.3), False, True),
+             (obs(0.9, 0.45), True, True), (obs(0.85, 0.15), False, False)]  # fmt: skip
+    for o, trig, short in cases:
+        assert seed.starts(o) == trig and loop.starts(o) == short
+    with pytest.raises(ValueError, match="start must be one of"):
+        EnvConfig(start="any")
+
+
+def test_unsatisfied_starts_include_views_the_trigger_rule_never_starts_from(fake_sim_class):
+    perception, cfg = GroundTruthPerception(), EnvConfig(start="unsatisfied")
+    starts = [make_episode(fake_sim_class(), perception, 5, i, cfg)[2] for i in range(12)]
+    assert all(not cfg.satisfied(s) for s in starts)
+    assert any(not cfg.triggers(s) for s in starts)  # e.g. visible 0.6-0.8
+
+
 def test_episodes_trigger_exploration_and_are_reproducible(fake_sim_class):
     perception = GroundTruthPerception()
     cfg = EnvConfig()
