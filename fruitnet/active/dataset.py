@@ -145,14 +145,31 @@ def _grid(meta: dict, where: Path) -> GridInfo:
     return GridInfo(shape, spacing)  # type: ignore[arg-type]
 
 
-def load_samples(data: str | Path) -> DirectionSamples:
-    """Read and check a direction dataset folder (module docstring).
+def load_samples(data: str | Path | Sequence[str | Path]) -> DirectionSamples:
+    """Read and check a direction dataset folder, or several collected on the same grid.
+
+    Several folders (e.g. collections with other seeds or start rules) are one dataset: their
+    samples in folder order, ``root`` and ``meta`` of the first (``meta["sources"]`` lists them
+    all); scenes stay whole in :func:`split_samples` across folders.
 
     Raises:
         DataConfigError: A missing folder, ``dataset.json`` or image, an empty ``labels/``, or
             a label that is not JSON, has a ``direction_mm`` of another length than 9 or holds
-            NaN/inf; the message names the file.
+            NaN/inf; the message names the file; folders of different grids.
     """
+    if not isinstance(data, (str, Path)):
+        folders = [load_samples(d) for d in data]
+        if not folders:
+            raise DataConfigError("load_samples: no dataset folder given")
+        for other in folders[1:]:
+            if other.grid != folders[0].grid:
+                raise DataConfigError(
+                    f"{other.root}: grid {other.grid} differs from {folders[0].grid} of "
+                    f"{folders[0].root}; only folders collected on one grid can be combined"
+                )
+        meta = {**folders[0].meta, "sources": [str(f.root) for f in folders]}
+        samples = [x for f in folders for x in f.samples]
+        return DirectionSamples(folders[0].root, samples, folders[0].grid, meta)
     root = Path(data)
     if not root.is_dir():
         raise DataConfigError(f"{root}: dataset folder not found")

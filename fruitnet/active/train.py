@@ -24,7 +24,7 @@ import csv
 import io
 import math
 import time
-from collections.abc import Iterable, Mapping
+from collections.abc import Iterable, Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -152,8 +152,15 @@ def _plot_losses(rows: list[dict[str, Any]], baseline: float, out: Path) -> Path
     return save_figure(fig, out, 120)
 
 
+def _data_paths(data: str | Path | Sequence[str | Path]) -> str | list[str]:
+    """What ``config.yaml`` records as the data: one absolute path, or a list of them."""
+    if isinstance(data, (str, Path)):
+        return str(Path(data).resolve())
+    return [str(Path(d).resolve()) for d in data]
+
+
 def train_direction(
-    data: str | Path,
+    data: str | Path | Sequence[str | Path],
     model: str | Path | Mapping[str, Any] | None = None,
     *,
     epochs: int = 15,
@@ -176,7 +183,8 @@ def train_direction(
     """Train a direction model on a dataset folder and return its run folder (module docstring).
 
     Args:
-        data: Dataset folder (:mod:`fruitnet.active.dataset`).
+        data: Dataset folder (:mod:`fruitnet.active.dataset`), or several collected on one
+            grid (:func:`~fruitnet.active.dataset.load_samples`).
         model: Config name, path or mapping (``None``: ``direction.DEFAULT_CONFIG``).
         epochs: Epochs.
         batch: Batch size.
@@ -234,7 +242,7 @@ def train_direction(
         head.init_bias(mean_label.to(dev))
     by_scene = all(s.group is not None for s in dataset.samples)
     cfg = {
-        "task": "direction", "data": str(Path(data).resolve()), "model": net.config(),
+        "task": "direction", "data": _data_paths(data), "model": net.config(),
         "pretrained": None if pretrained is None else str(pretrained),
         "train": {"epochs": epochs, "batch": batch, "lr": lr, "weight_decay": weight_decay,
                   "seed": seed, "device": str(dev), "workers": workers,

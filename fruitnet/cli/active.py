@@ -77,7 +77,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         help="train the direction model",
         description="Train the direction model (weights in P/NAME/weights).",
     )
-    t.add_argument("--data", required=True, help="dataset folder written by 'collect'")
+    t.add_argument("--data", required=True, nargs="+", metavar="DIR",
+                   help="dataset folder(s) written by 'collect' (several: one)")  # fmt: skip
     t.add_argument("--project", default="runs/active", help="runs folder")
     t.add_argument("--name", help="run name (default: numbered)")
     t.add_argument("--model", help="direction-model YAML (path or name; default config)")
@@ -169,11 +170,13 @@ def _collect(args: argparse.Namespace) -> int:
 def _train(args: argparse.Namespace) -> int:
     from fruitnet.active.train import train_direction
 
-    if not (Path(args.data) / "dataset.json").is_file():
-        raise ValueError(f"--data {args.data}: no dataset.json; collect one with "
-                         "'fruitnet active collect --out DIR --n N'")  # fmt: skip
+    for folder in args.data:
+        if not (Path(folder) / "dataset.json").is_file():
+            raise ValueError(f"--data {folder}: no dataset.json; collect one with "
+                             "'fruitnet active collect --out DIR --n N'")  # fmt: skip
+    data = args.data[0] if len(args.data) == 1 else args.data
     run_dir = train_direction(
-        args.data, args.model, epochs=args.epochs, batch=args.batch, lr=args.lr,
+        data, args.model, epochs=args.epochs, batch=args.batch, lr=args.lr,
         project=args.project, name=args.name, exist_ok=args.exist_ok, seed=args.seed,
         device=args.device, workers=args.workers, pretrained=args.pretrained,
         val_fraction=args.val_fraction, progress=not args.no_progress,

@@ -108,6 +108,29 @@ def test_samples_are_read_with_their_boxes_labels_and_scenes(dataset):
     assert [len(side) for side in split_samples(one_scene, 0.2)] == [8, 2]
 
 
+def test_several_folders_are_one_dataset_on_one_grid(dataset, tmp_path):
+    other = write_dataset(tmp_path / "other", n=9, seed=3)
+    for k in range(9):  # scenes of another collection: other seeds
+        edit_label(other, f"{k:06d}", scene_seed=1000 + k // 3)
+    both = load_samples([dataset, other])
+    assert len(both) == 135 + 9 and both.root == dataset
+    assert both.meta["sources"] == [str(dataset), str(other)]
+    assert [s.label_file for s in both.samples[135:]] == [
+        s.label_file for s in load_samples(other).samples
+    ]
+    train, val = split_samples(both.samples, 0.2, seed=0)
+    groups = {
+        side: {both.samples[i].group for i in idx} for side, idx in (("t", train), ("v", val))
+    }
+    assert not groups["t"] & groups["v"] and len(train) + len(val) == 144
+    meta = json.loads((other / "dataset.json").read_text())
+    (other / "dataset.json").write_text(json.dumps({**meta, "grid": {"shape": [3, 3, 3]}}))
+    with pytest.raises(DataConfigError, match="differs from .* only folders collected on one grid"):
+        load_samples([dataset, other])
+    with pytest.raises(DataConfigError, match="no dataset folder"):
+        load_samples([])
+
+
 @pytest.mark.parametrize(
     ("change", "match"),
     [

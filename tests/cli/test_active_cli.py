@@ -88,6 +88,12 @@ def test_train_calls_the_direction_trainer(monkeypatch, tool, capsys, tmp_path):
     assert seen["pretrained"] == "r50.pth" and seen["seed"] == 0 and seen["val_fraction"] == 0.2
     out = capsys.readouterr().out
     assert str(tmp_path / "runs" / "r18" / "weights" / "best.pt") in out
+    (tmp_path / "more").mkdir()
+    (tmp_path / "more" / "dataset.json").write_text("{}")
+    two = [str(tmp_path / "nbv"), str(tmp_path / "more")]
+    assert tool(["train", "--data", *two, "--project", str(tmp_path / "runs"), "--name", "x"]) == 0
+    assert seen["data"] == two  # several folders: one dataset
+    assert tool(["train", "--data", two[0], str(tmp_path), "--project", str(tmp_path)]) == 2
 
 
 def test_eval_end_to_end_in_the_simulator(tool, capsys, tmp_path):
