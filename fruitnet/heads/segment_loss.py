@@ -19,26 +19,66 @@ from fruitnet.heads.detect_loss import DetectionLoss
 from fruitnet.ops.boxes import amodal_region, xywh2xyxy
 
 
+def _resize_matrix(lo: int, hi: int, n_in: int, n_out: int, like: torch.Tensor):
+    """Rows ``lo:hi`` of the ``[n_out, n_in]`` matrix of a bilinear resize (``align_corners=False``,
+    as ``F.interpolate``: source ``(dst + 0.5) · n_in / n_out - 0.5``, clamped at 0), restricted
+    to the input span ``a:b`` they touch: ``(A [hi - lo, b - a], a, b)``."""
+    src = (torch.arange(lo, hi, dtype=torch.float64) + 0.5) * (n_in / n_out) - 0.5
+    src = src.clamp(min=0)
+    i0 = src.floor().long()
+    i1 = (i0 + 1).clamp(max=n_in - 1)
+    lam = (src - i0).to(like.dtype)
+    a, b = int(i0[0]), int(i1[-1]) + 1
+    mat = torch.zeros(hi - lo, b - a, dtype=like.dtype)
+    rows = torch.arange(hi - lo)
+    mat.index_put_((rows, i0 - a), 1 - lam, accumulate=True)
+    mat.index_put_((rows, i1 - a), lam, accumulate=True)
+    return mat.to(like.device), a, b
+
+
+def box_logits(
+    coeffs: torch.Tensor, protos: torch.Tensor, window: tuple[int, int, int, int],
+    size: tuple[int, int],
+) -> torch.Tensor:  # fmt: skip
+    """``[n, r1 - r0, c1 - c0]`` mask logits of ``window = (c0, r0, c1, r1)`` on a ``size = (h, w)``
+    grid: ``coeffs [n, nm] @ protos [nm, hp, wp]``, the prototypes bilinearly resized to ``size``
+    first when it differs from theirs (as Ultralytics does for ``mask_ratio`` below the stride).
+    The resize is linear, so it is applied to the window's logits alone, through the rows of the
+    resize matrices that reach it: equal to resizing the whole prototype map and cropping, at
+    the cost of the window."""
+    nm, hp, wp = protos.shape
+    c0, r0, c1, r1 = window
+    if (hp, wp) == tuple(size):
+        return (coeffs @ protos[:, r0:r1, c0:c1].reshape(nm, -1)).reshape(-1, r1 - r0, c1 - c0)
+    ay, ya, yb = _resize_matrix(r0, r1, hp, size[0], protos)
+    ax, xa, xb = _resize_matrix(c0, c1, wp, size[1], protos)
+    small = (coeffs @ protos[:, ya:yb, xa:xb].reshape(nm, -1)).reshape(-1, yb - ya, xb - xa)
+    return ay @ small @ ax.T
+
+
 def mask_bce(
-    gt: torch.Tensor, coeffs: torch.Tensor, protos: torch.Tensor, boxes: torch.Tensor,
-    area: torch.Tensor,
+    masks: torch.Tensor, index: torch.Tensor, coeffs: torch.Tensor, protos: torch.Tensor,
+    boxes: torch.Tensor, area: torch.Tensor, value: torch.Tensor | None = None,
 ) -> torch.Tensor:  # fmt: skip
     """Σ over instances of the box-cropped mean BCE, each divided by its box's area fraction.
 
-    Ultralytics computes the BCE over the whole prototype map and zeroes it outside the box
-    (pixel ``(r, c)`` counts when ``x1 <= c < x2`` and ``y1 <= r < y2``); only the pixels inside
-    count, so here the logits and the BCE are computed on the box's pixels alone, once per
-    distinct box (the positive anchors of one GT share it): the same sum, a fraction of the
-    work, forward and backward.
+    Ultralytics computes the BCE over the whole (resized) prototype map and zeroes it outside
+    the box (pixel ``(r, c)`` counts when ``x1 <= c < x2`` and ``y1 <= r < y2``); only the pixels
+    inside count, so here the logits (:func:`box_logits`), the targets and the BCE are computed
+    on the box's pixels alone, once per distinct box (the positive anchors of one GT share it):
+    the same sum, a fraction of the work, forward and backward.
 
     Args:
-        gt: ``[n, h, w]`` target masks (0/1 floats).
+        masks: ``[m, h, w]`` target masks (0/1) at the loss resolution, or with ``value`` index
+            maps (``j + 1`` = target ``j``).
+        index: ``[n]`` row of ``masks`` for each positive anchor.
         coeffs: ``[n, nm]`` coefficients of the positive anchors.
-        protos: ``[nm, h, w]`` prototypes of their image.
+        protos: ``[nm, hp, wp]`` prototypes of their image.
         boxes: ``[n, 4]`` xyxy crop boxes in mask pixels.
         area: ``[n]`` box area / image area.
+        value: ``[n]`` index-map value of each anchor's target (``overlap_mask``), else None.
     """
-    nm, h, w = protos.shape
+    h, w = masks.shape[-2:]
     total = coeffs.sum() * 0
     unique, inverse = torch.unique(boxes.detach(), dim=0, return_inverse=True)
     limit = torch.tensor([w, h, w, h], device=boxes.device, dtype=boxes.dtype)
@@ -47,10 +87,13 @@ def mask_bce(
         if c1 <= c0 or r1 <= r0:
             continue
         sel = inverse == k
-        logits = coeffs[sel] @ protos[:, r0:r1, c0:c1].reshape(nm, -1)
-        target = gt[:, r0:r1, c0:c1][sel].reshape(logits.shape)
-        bce = F.binary_cross_entropy_with_logits(logits, target, reduction="none").sum(1)
-        total = total + (bce / (h * w) / area[sel]).sum()
+        logits = box_logits(coeffs[sel], protos, (c0, r0, c1, r1), (h, w))
+        target = masks[index[sel], r0:r1, c0:c1]
+        if value is not None:
+            target = target == value[sel].view(-1, 1, 1).to(target.dtype)
+        target = target.to(logits.dtype)
+        bce = F.binary_cross_entropy_with_logits(logits, target, reduction="none")
+        total = total + (bce.flatten(1).sum(1) / (h * w) / area[sel]).sum()
     return total
 
 
@@ -168,10 +211,8 @@ class SegmentationLoss(DetectionLoss):
         """The un-gained mask BCE: crop to the assigned GT box (``crop`` None) or, for amodal
         masks, to the :func:`~fruitnet.ops.boxes.amodal_region` of each visible target box
         (``crop`` = the ``[N, 4]`` normalised xywh target boxes), as the mask assembly crops."""
-        masks = masks.to(protos.device, protos.dtype)
+        masks = masks.to(protos.device)
         mh, mw = masks.shape[-2:]
-        if tuple(protos.shape[-2:]) != (mh, mw):
-            protos = F.interpolate(protos, (mh, mw), mode="bilinear", align_corners=False)
         mask_scale = torch.tensor([mw, mh, mw, mh], device=protos.device, dtype=protos.dtype)
         if crop is None:
             norm = assigned.boxes / imgsz[[1, 0, 1, 0]]  # [B, A, 4] xyxy, 0..1
@@ -191,16 +232,18 @@ class SegmentationLoss(DetectionLoss):
             if not bool(fg.any()):
                 continue
             gt_index = assigned.gt_index[i][fg]
-            if self.overlap and crop is None:
-                gt = (masks[i] == (gt_index + 1).view(-1, 1, 1).to(masks.dtype)).to(protos.dtype)
-            else:
-                rows = torch.nonzero(image == i).squeeze(1)[gt_index]
-                gt = masks[rows]
+            rows = torch.nonzero(image == i).squeeze(1)[gt_index]
             if crop is None:
                 fg_boxes, fg_area = boxes[i][fg], area[i][fg]
             else:
                 fg_boxes, fg_area = inst_boxes[rows], inst_area[rows]
-            total = total + mask_bce(gt, coeffs[i][fg], protos[i], fg_boxes, fg_area)
+            if self.overlap and crop is None:  # image i's index map, value j + 1 = target j
+                index, value = torch.full_like(gt_index, i), gt_index + 1
+            else:
+                index, value = rows, None
+            total = total + mask_bce(
+                masks, index, coeffs[i][fg], protos[i], fg_boxes, fg_area, value
+            )
         return total / n_fg
 
     @staticmethod

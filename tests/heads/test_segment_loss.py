@@ -6,10 +6,11 @@ import types
 
 import pytest
 import torch
+import torch.nn.functional as F
 
 import fruitnet.heads  # noqa: F401  (registers the heads)
 from fruitnet.heads import Segment
-from fruitnet.heads.segment_loss import SegmentationLoss
+from fruitnet.heads.segment_loss import SegmentationLoss, box_logits
 from fruitnet.ops.boxes import amodal_region
 
 pytestmark = pytest.mark.usefixtures("one_torch_thread")
@@ -75,6 +76,7 @@ CASES = [
     ([3, 0, 2], 4, 0),  # image 1 without instances; masks at prototype size
     ([2, 4, 1], 2, 1),  # masks at twice the prototype size: prototypes are resized
     ([1, 1], 4, 2),
+    ([2, 1], 1, 4),  # masks at the input size (mask_ratio 1): four times the prototypes
     ([0, 0, 0], 4, 3),  # no instances at all
 ]
 
@@ -115,6 +117,19 @@ def test_matches_ultralytics_v8_segmentation_loss(
     for g, rg in zip(grads, ref_grads):
         torch.testing.assert_close(g, torch.zeros_like(g) if rg is None else rg, atol=1e-6,
                                    rtol=1e-5)  # fmt: skip
+
+
+@pytest.mark.parametrize("size", [(96, 128), (12, 16), (30, 45)], ids=["up4", "down2", "odd"])
+def test_box_logits_equal_resizing_the_whole_prototype_map(size):
+    g = torch.Generator().manual_seed(5)
+    protos = torch.randn(NM, 24, 32, generator=g, dtype=torch.float64)
+    coeffs = torch.randn(3, NM, generator=g, dtype=torch.float64)
+    full = F.interpolate(protos[None], size, mode="bilinear", align_corners=False)[0]
+    h, w = size
+    for c0, r0, c1, r1 in [(0, 0, w, h), (w - 3, 1, w, h // 2), (w // 3, h - 1, w // 3 + 1, h)]:
+        want = (coeffs @ full[:, r0:r1, c0:c1].reshape(NM, -1)).reshape(3, r1 - r0, c1 - c0)
+        got = box_logits(coeffs, protos, (c0, r0, c1, r1), size)
+        torch.testing.assert_close(got, want, atol=1e-12, rtol=1e-12)
 
 
 def test_masks_are_checked():
