@@ -83,6 +83,7 @@ def ransac_circle(
     rng: np.random.Generator | None = None,
     signed: bool = False,
     max_outside: float | None = None,
+    outside_points: np.ndarray | None = None,
 ) -> CircleFit | None:
     """RANSAC circle with every hypothesis scored at once (no per-hypothesis Python loop).
 
@@ -106,6 +107,9 @@ def ransac_circle(
             than ``r + ε`` from their centre are discarded. For the contour of a visible mask,
             which must lie inside the fruit's disc, this rejects the small circles a leaf's
             convex edge and a stretch of fruit contour can make.
+        outside_points: ``[M, 2]`` points ``max_outside`` is measured on instead of ``points``
+            (image edges near a predicted mask fit the circle, the mask's own contour must lie
+            inside it).
 
     Returns:
         The best :class:`CircleFit`, or ``None`` when there are fewer than 3 points or no valid
@@ -133,9 +137,15 @@ def ransac_circle(
     if max_outside is None:
         score = _support(sub, centers, radii, epsilon, sub_normals, normal_cos, signed).sum(1)
     else:
-        support, outside = _support(
-            sub, centers, radii, epsilon, sub_normals, normal_cos, signed, with_outside=True
-        )
+        if outside_points is None or not len(outside_points):
+            support, outside = _support(
+                sub, centers, radii, epsilon, sub_normals, normal_cos, signed, with_outside=True
+            )
+        else:
+            support = _support(sub, centers, radii, epsilon, sub_normals, normal_cos, signed)
+            enclosed = np.asarray(outside_points, np.float64).reshape(-1, 2)
+            enclosed = enclosed[:: max(1, int(np.ceil(len(enclosed) / max_score_points)))]
+            outside = _support(enclosed, centers, radii, epsilon, None, 0.0, with_outside=True)[1]
         score = np.where(outside.mean(1) <= max_outside, support.sum(1), -1)
         if score.max() < 0:
             return None

@@ -27,7 +27,13 @@ import numpy as np
 
 from fruitnet.harvest.camera import Intrinsics, valid_depth
 from fruitnet.harvest.circlefit import ransac_circle, sigmoid_refine
-from fruitnet.harvest.edges import EdgeParams, EdgePoints, extract_edges, mask_edges
+from fruitnet.harvest.edges import (
+    EdgeParams,
+    EdgePoints,
+    extract_edges,
+    guided_edges,
+    mask_edges,
+)
 from fruitnet.harvest.inputs import as_uint8_image, check_fields, drop_non_finite
 
 __all__ = [
@@ -63,7 +69,10 @@ class DiameterParams:
         seed: RNG seed (fixed for reproducible results).
         source: ``"edges"`` (image edges, as Zhu et al.) or ``"mask"`` (the contour of the fruit
             mask when one is passed; its occluder boundaries are rejected by RANSAC like any
-            other outlier).
+            other outlier) or ``"guided"`` (the image edges within ``guide_band`` pixels of the
+            mask's boundary, oriented by it: :func:`~fruitnet.harvest.edges.guided_edges`; the
+            mask's contour must lie inside the circle). Without a mask, ``"edges"``.
+        guide_band: See ``source="guided"``.
         mask_outside: With ``source="mask"``, the largest fraction of the mask contour allowed
             outside a candidate circle (a visible mask lies inside its fruit's disc).
         mask_radius_max: ``radius_range`` upper bound for mask contours.
@@ -88,6 +97,7 @@ class DiameterParams:
     center_slack: float = 0.25
     seed: int = 0
     source: str = "edges"
+    guide_band: float = 2.5
     mask_outside: float = 0.05
     mask_radius_max: float = 1.2
     mask_center_slack: float = 0.75
@@ -100,7 +110,7 @@ class DiameterParams:
         check_fields(
             self,
             finite=("min_inlier_ratio", "center_slack", "mask_outside", "mask_min_inlier_ratio"),
-            positive=("epsilon", "mask_radius_max"),
+            positive=("epsilon", "mask_radius_max", "guide_band"),
             non_negative=("margin", "alpha", "radius_range", "mask_center_slack"),
             integers={
                 "iterations": 1,
@@ -118,9 +128,9 @@ class DiameterParams:
             raise ValueError(
                 f"DiameterParams: radius_range must be (lo, hi), got {self.radius_range}"
             )
-        if self.source not in ("edges", "mask"):
+        if self.source not in ("edges", "mask", "guided"):
             raise ValueError(
-                f"DiameterParams: source must be 'edges' or 'mask', got {self.source!r}"
+                f"DiameterParams: source must be 'edges', 'mask' or 'guided', got {self.source!r}"
             )
         if self.depth_reference not in ("centre", "surface"):
             raise ValueError(
@@ -239,9 +249,12 @@ def estimate_diameter(
     x1, y1, x2, y2 = roi_window(b, image.shape, p.margin)
     if x2 - x1 < 4 or y2 - y1 < 4:
         return DiameterResult(reason="box too small inside the image")
-    use_mask = p.source == "mask" and mask is not None and np.shape(mask)[:2] == (h, w)
-    if use_mask:
+    use_mask = p.source != "edges" and mask is not None and np.shape(mask)[:2] == (h, w)
+    if use_mask and p.source == "mask":
         edges = mask_edges(np.asarray(mask, bool)[y1:y2, x1:x2])
+    elif use_mask:
+        roi = np.ascontiguousarray(image[y1:y2, x1:x2])
+        edges = guided_edges(roi, np.asarray(mask, bool)[y1:y2, x1:x2], p.edges, p.guide_band)
     else:
         edges = extract_edges(np.ascontiguousarray(image[y1:y2, x1:x2]), p.edges)
     result = DiameterResult(n_points=len(edges.points), channel=edges.channel)
@@ -267,7 +280,7 @@ def _fit_circle(
     if n < p.min_points:
         result.reason = f"too few edge points ({n} < {p.min_points})"
         return
-    on_mask = edges.channel == "mask"
+    on_mask = edges.signed  # a mask's contour, or image edges oriented by a mask
     # a clean mask contour, checked by enclosure, may fit a fruit hidden well beyond its box
     r_lo, r_hi = (
         p.radius_range[0] * side,
@@ -287,6 +300,7 @@ def _fit_circle(
         rng=np.random.default_rng(p.seed),
         signed=edges.signed,
         max_outside=p.mask_outside if on_mask else None,
+        outside_points=edges.enclose,
     )
     if fit is None or fit.inliers.sum() < 3:
         result.reason = "no circle found among the edge points"

@@ -24,6 +24,7 @@ __all__ = [
     "EdgeParams",
     "EdgePoints",
     "extract_edges",
+    "guided_edges",
     "mask_edges",
     "opponent_channels",
     "roi_channel",
@@ -99,14 +100,18 @@ class EdgePoints:
         points: ``[N, 2]`` float64 ``(x, y)``.
         normals: ``[N, 2]`` unit gradient directions.
         channel: The channel used (``"mask"`` for a mask contour).
-        signed: True when ``normals`` point outwards (mask contours); image gradients have no
-            known polarity (a fruit may be brighter or darker than its background).
+        signed: True when ``normals`` point outwards (mask contours, and image edges oriented
+            by a mask); image gradients alone have no known polarity (a fruit may be brighter
+            or darker than its background).
+        enclose: ``[M, 2]`` points a fitted circle must enclose (the contour of the mask that
+            guided the points, :func:`guided_edges`), else ``None``.
     """
 
     points: np.ndarray
     normals: np.ndarray
     channel: str
     signed: bool = False
+    enclose: np.ndarray | None = None
 
 
 # grey, red-green and yellow-blue opponents (offset to mid-grey): Lab's axes without its gamma
@@ -274,3 +279,37 @@ def mask_edges(mask: np.ndarray) -> EdgePoints:
     keep = norm > 1e-6
     normals = -np.stack([gx[keep], gy[keep]], axis=1) / norm[keep, None]  # outward
     return EdgePoints(pts[keep] + 0.5 * normals, normals, "mask", signed=True)
+
+
+def guided_edges(
+    roi_rgb: np.ndarray, mask: np.ndarray, params: EdgeParams | None = None, band: float = 2.5
+) -> EdgePoints:
+    """Image edge points near the contour of a (predicted) fruit mask, oriented outwards.
+
+    A predicted mask finds the fruit but draws its outline smoothly, a pixel or two off (its
+    prototypes are a quarter of the input's resolution); the image's own edges are exact but
+    include leaf veins, texture and neighbouring fruit. Kept here: the Canny points of
+    :func:`extract_edges` within ``band`` pixels of the mask's boundary (its signed distance),
+    each normal flipped to point out of the mask (so the signed RANSAC test of mask contours
+    applies), and the mask's contour as :attr:`EdgePoints.enclose` (a fitted circle must hold
+    the mask, not the edge points, which include background edges just outside it).
+    ``channel`` is ``"guided:<channel of the image edges>"``.
+    """
+    m = np.ascontiguousarray(mask, np.uint8)
+    edges = extract_edges(roi_rgb, params)
+    contour = mask_edges(m)
+    empty = EdgePoints(np.zeros((0, 2)), np.zeros((0, 2)), f"guided:{edges.channel}", True)
+    if not len(edges.points) or not len(contour.points):
+        return empty
+    dist = cv2.distanceTransform(1 - m, cv2.DIST_L2, 5) - cv2.distanceTransform(m, cv2.DIST_L2, 5)
+    dist = cv2.GaussianBlur(dist, (5, 5), 1.0)  # > 0 outside the mask
+    gx = cv2.Sobel(dist, cv2.CV_32F, 1, 0, ksize=3)
+    gy = cv2.Sobel(dist, cv2.CV_32F, 0, 1, ksize=3)
+    xs = np.clip(np.rint(edges.points[:, 0]).astype(int), 0, m.shape[1] - 1)
+    ys = np.clip(np.rint(edges.points[:, 1]).astype(int), 0, m.shape[0] - 1)
+    out = np.stack([gx[ys, xs], gy[ys, xs]], axis=1).astype(np.float64)
+    keep = (np.abs(dist[ys, xs]) <= band) & (np.hypot(out[:, 0], out[:, 1]) > 1e-6)
+    normals = edges.normals[keep] * np.sign((edges.normals[keep] * out[keep]).sum(1))[:, None]
+    return EdgePoints(
+        edges.points[keep], normals, empty.channel, signed=True, enclose=contour.points
+    )

@@ -1,10 +1,13 @@
 """Occlusion rate of a fruit (Zhang et al., Sensors 2026, Sect. 2.1.2) and its fusion weights.
 
 Both estimates compare what is visible with a *reference disc*, the fruit's full (amodal) extent:
-one passed in, else the circle :func:`fruitnet.harvest.diameter.estimate_diameter` fits on the
-mask contour (when a mask is given) or on the image edges, or, when no circle can be fitted, the
-minimum enclosing circle of the fruit pixels. Disc pixels are those of the image whose centres
-lie inside the circle.
+one passed in, else circles :func:`fruitnet.harvest.diameter.estimate_diameter` fits: with a
+mask, the element-wise median of the fits on its contour, on the image edges along its contour
+and on the image edges alone (``OcclusionParams.circle="median"``; a predicted mask's outline is
+a pixel or two off, image edges hold texture and neighbours, and the two rarely fail on the same
+fruit), without one the image-edge fit; when no circle can be fitted, the minimum enclosing
+circle of the fruit pixels. Disc pixels are those of the image whose centres lie inside the
+circle.
 
 Colour estimate (the paper's eq. 1, ``ρ = min(1, 1 - k P_f / P_circle + α_r1)``): ``P_f`` is the
 number of fruit-coloured disc pixels (HSV inside ``hue_ranges`` with ``S, V`` in range; OpenCV hue
@@ -63,6 +66,10 @@ __all__ = [
 ]
 
 RED_HUES = ((0, 15), (165, 180))
+CIRCLES = ("median", "fit", "enclosing")
+# circle sources of the "median" reference disc: the mask's contour, the image edges it guides,
+# the image edges alone (see DiameterParams.source)
+MEDIAN_SOURCES = ("mask", "guided", "edges")
 
 
 @dataclass
@@ -82,9 +89,11 @@ class OcclusionParams:
         weights: Fusion weights ``(w_colour, w_mask)``.
         negligible: Estimates below this are set to ``negligible_value``.
         negligible_value: See ``negligible``.
-        circle: Reference disc when none is given: ``"fit"`` (RANSAC circle on the mask
-            contour when a mask is given, else on the image edges, falling back to the
-            enclosing circle) or ``"enclosing"``.
+        circle: Reference disc when none is given: ``"median"`` (with a mask, the
+            element-wise median of the circles fitted on the mask's contour, on the image
+            edges along it and on the image edges alone, whichever are valid; without one, as
+            ``"fit"``), ``"fit"`` (RANSAC circle on the mask contour when a mask is given, else
+            on the image edges) or ``"enclosing"``; each falls back to the enclosing circle.
         diameter: Parameters of the circle fit.
         fuse_mask: With a visible mask (and no amodal mask), report the fused colour/mask
             value (Zhang et al.) as ``value`` instead of the mask estimate alone.
@@ -100,7 +109,7 @@ class OcclusionParams:
     weights: tuple[float, float] = (0.6, 0.4)
     negligible: float = 0.06
     negligible_value: float = 0.001
-    circle: str = "fit"
+    circle: str = "median"
     diameter: DiameterParams | None = None
     fuse_mask: bool = False
 
@@ -116,9 +125,9 @@ class OcclusionParams:
                 f"OcclusionParams: weights must be two numbers >= 0 with a positive sum, "
                 f"got {self.weights}"
             )
-        if self.circle not in ("fit", "enclosing"):
+        if self.circle not in CIRCLES:
             raise ValueError(
-                f"OcclusionParams.circle must be 'fit' or 'enclosing', got {self.circle!r}"
+                f"OcclusionParams.circle must be one of {CIRCLES}, got {self.circle!r}"
             )
 
 
@@ -135,8 +144,9 @@ class OcclusionResult:
         source: Which estimate ``value`` is: ``"amodal"``, ``"mask"``, ``"fused"`` or
             ``"colour"`` (empty when there is none).
         circle: Reference disc ``(cx, cy, r)`` in image pixels.
-        circle_source: ``"given"``, ``"mask_fit"``, ``"fit"`` (image edges), ``"enclosing"``
-            or ``"box"`` (inscribed in the box: an empty mask).
+        circle_source: ``"given"``, ``"median_of_<n>"`` (of ``n`` valid fits),
+            ``"mask_fit"``, ``"fit"`` (image edges), ``"enclosing"`` or ``"box"`` (inscribed in
+            the box: an empty mask).
         valid: True when ``value`` is set.
         reason: Why an estimate is missing (empty when both are present or not asked).
     """
@@ -316,10 +326,19 @@ def _reference_circle(
     mask: np.ndarray | None,
     p: OcclusionParams,
 ) -> tuple[tuple[float, float, float] | None, str]:
-    if p.circle not in ("fit", "enclosing"):
-        raise ValueError(f"OcclusionParams.circle must be 'fit' or 'enclosing', got {p.circle!r}")
-    if p.circle == "fit":
-        base = p.diameter or DiameterParams()
+    if p.circle not in CIRCLES:
+        raise ValueError(f"OcclusionParams.circle must be one of {CIRCLES}, got {p.circle!r}")
+    base = p.diameter or DiameterParams()
+    if p.circle == "median" and mask is not None:
+        # a predicted mask's outline is a pixel or two off, the image edges have texture and
+        # neighbours in them: each cue alone goes wrong on some fruits, rarely two at once
+        fits = [estimate_diameter(image, box, params=replace(base, source=s), mask=mask)
+                for s in MEDIAN_SOURCES]  # fmt: skip
+        circles = [(*f.center_px, f.radius_px) for f in fits if f.valid]
+        if circles:
+            cx, cy, r = np.median(np.asarray(circles, np.float64), axis=0)
+            return (float(cx), float(cy), float(r)), f"median_of_{len(circles)}"
+    elif p.circle != "enclosing":
         tries = [(replace(base, source="mask"), "mask_fit")] if mask is not None else []
         for params, source in tries + [(replace(base, source="edges"), "fit")]:
             fit = estimate_diameter(image, box, params=params, mask=mask)

@@ -117,8 +117,10 @@ class HarvestPipeline:
             fitted on the contour of the amodal mask (``amodal_masks``); with a visible mask
             only, on the image edges within the mask (``mask_diameter="edges"``, falling back
             to the mask's contour) or on its contour (``"contour"``); without masks on the
-            image edges. Occlusion comes from the amodal mask, else the visible mask against
-            the circle fitted on its contour, else the colour rule (see :class:`FruitRecord`).
+            image edges. Occlusion comes from the amodal mask, else the visible mask against a
+            reference disc (``OcclusionParams.circle``: by default the median of the circles
+            fitted on the mask's contour, on the image edges along it and on the image edges),
+            else the colour rule (see :class:`FruitRecord`).
         camera: Intrinsics, or a path to a camera file (needed for mm and 3-D outputs).
         steps: Subset of :data:`STEPS` to run (default: all).
         hand_eye: Camera mounting, for base-frame outputs.
@@ -309,10 +311,9 @@ class HarvestPipeline:
         center = np.asarray(dia.center_px) if valid else box_center(box)
         rec.center_px = center.tolist()
         if "occlusion" in self.steps:
-            # the visible-mask estimate uses the circle fitted on the visible contour: reuse
-            # the diameter's when that is the one it fitted, else occlusion_rate fits it
-            own = mask is None or (amodal is None and dia is not None and dia.channel == "mask")
-            circle = (*dia.center_px, dia.radius_px) if valid and own else None
+            # box only: the diameter's image-edge circle; with a mask occlusion_rate fits its
+            # reference disc on the mask and the image (OcclusionParams.circle)
+            circle = (*dia.center_px, dia.radius_px) if valid and mask is None else None
             occ = occlusion_rate(frame.image, box, mask, self.occlusion_params, circle, amodal)
             rec.occlusion, rec.occlusion_source = occ.value, occ.source
             rec.occlusion_colour, rec.occlusion_mask = occ.colour, occ.mask

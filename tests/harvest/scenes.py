@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+import cv2
 import numpy as np
 
 from fruitnet.harvest.camera import Intrinsics
@@ -101,6 +102,15 @@ def make_scene(
         visible,
         amodal,
     )
+
+
+def coarse_mask(visible: np.ndarray, shift: int = 1) -> np.ndarray:
+    """What a prototype mask head draws: the mask at a quarter of the resolution, upsampled
+    bilinearly, thresholded and a pixel off."""
+    v = visible.astype(np.float32)
+    small = cv2.resize(v, (v.shape[1] // 4, v.shape[0] // 4), interpolation=cv2.INTER_AREA)
+    up = cv2.resize(small, (v.shape[1], v.shape[0]), interpolation=cv2.INTER_LINEAR) > 0.5
+    return np.roll(up, (shift, shift), (0, 1))
 
 
 def camera() -> Intrinsics:

@@ -96,3 +96,17 @@ def test_signed_normals_and_enclosure_for_mask_contours():
     # a circle through the bite alone leaves most of the contour outside: rejected
     only_bite = ransac_circle(pts, 1.0, radius_range=(10, 17), normals=nrm, max_outside=0.05)
     assert only_bite is None
+
+
+def test_enclosure_is_measured_on_outside_points_when_given():
+    arc, n_arc = _circle_points(0.0, 0.0, 20.0, 200)
+    held = _circle_points(0.0, 0.0, 18.0, 100)[0]  # a mask contour inside the circle
+    fit = ransac_circle(arc, 1.0, normals=n_arc, signed=True, max_outside=0.05,
+                        outside_points=held)  # fmt: skip
+    assert abs(fit.radius - 20) < 0.3
+    # a contour that reaches beyond every circle through the points rules them all out
+    wide = _circle_points(0.0, 0.0, 24.0, 100)[0]
+    assert ransac_circle(arc, 1.0, radius_range=(0, 22), max_outside=0.05,
+                         outside_points=wide) is None  # fmt: skip
+    # the points themselves would pass: the constraint reads outside_points, not points
+    assert ransac_circle(arc, 1.0, radius_range=(0, 22), max_outside=0.05) is not None

@@ -4,8 +4,9 @@ import numpy as np
 import pytest
 
 from fruitnet.harvest.diameter import DiameterParams, contour_coverage, estimate_diameter
+from fruitnet.harvest.edges import guided_edges
 
-from .scenes import make_scene
+from .scenes import coarse_mask, make_scene
 
 
 @pytest.mark.parametrize("occluder", [0.0, 0.15, 0.3])
@@ -86,3 +87,39 @@ def test_contour_coverage():
     half = np.stack([np.cos(t), np.sin(t)], 1) * 10
     assert abs(contour_coverage(half, np.zeros(2)) - 0.5) < 0.03
     assert contour_coverage(np.zeros((0, 2)), np.zeros(2)) == 0.0
+
+
+@pytest.mark.parametrize("occluder", [0.0, 0.3])
+def test_guided_source_fits_the_image_edges_a_coarse_mask_points_at(occluder):
+    s = make_scene(radius=16.0, occluder_frac=occluder, seed=1)
+    mask = coarse_mask(s.visible)
+    iou = (mask & s.visible).sum() / (mask | s.visible).sum()
+    assert 0.8 < iou < 0.92  # as coarse as a yolov8n-seg mask of a 32 px fruit
+
+    def fit(source):
+        res = estimate_diameter(s.image, s.box, params=DiameterParams(source=source), mask=mask)
+        assert res.valid, res.reason
+        off = np.hypot(res.center_px[0] - s.center[0], res.center_px[1] - s.center[1])
+        return res, off, abs(res.radius_px - s.radius)
+
+    guided, g_off, g_dr = fit("guided")
+    _, m_off, _ = fit("mask")
+    assert guided.channel.startswith("guided:")
+    assert g_off < 0.3 and g_dr < 0.3  # the image's edges, not the mask's outline
+    assert m_off > 1.0  # the mask's own contour carries its offset
+
+
+def test_guided_edges_keep_points_near_the_mask_and_point_out_of_it():
+    s = make_scene(radius=20.0, seed=3)
+    x1, y1, x2, y2 = (int(v) for v in s.box)
+    roi, mask = s.image[y1 - 5 : y2 + 5, x1 - 5 : x2 + 5], coarse_mask(s.visible)
+    mask = mask[y1 - 5 : y2 + 5, x1 - 5 : x2 + 5]
+    edges = guided_edges(roi, mask, band=2.5)
+    assert edges.signed and len(edges.points) > 40 and len(edges.enclose) > 40
+    centre = np.array(s.center) - (x1 - 5, y1 - 5)
+    radial = edges.points - centre
+    dist = np.hypot(radial[:, 0], radial[:, 1])
+    assert np.all(np.abs(dist - s.radius) < 3.5)  # within the band of the (shifted) outline
+    assert np.mean((radial * edges.normals).sum(1) > 0.8 * dist) > 0.95  # outwards
+    # no mask, no points
+    assert len(guided_edges(roi, np.zeros_like(mask)).points) == 0

@@ -12,15 +12,17 @@ from fruitnet.harvest.occlusion import (
 )
 from fruitnet.harvest.perception import Action, decide
 
-from .scenes import make_scene
+from .scenes import coarse_mask, make_scene
 
 
 @pytest.mark.parametrize("occluder", [0.2, 0.35, 0.5])
 def test_colour_and_mask_estimates_match_truth(occluder):
     s = make_scene(radius=45.0, occluder_frac=occluder, seed=1)
     res = occlusion_rate(s.image, s.box, s.visible)
-    assert res.valid and res.circle_source == "mask_fit"
+    assert res.valid and res.circle_source == "median_of_3"  # contour, guided and image edges
     assert abs(res.mask - s.occlusion) < 0.02
+    fit = occlusion_rate(s.image, s.box, s.visible, OcclusionParams(circle="fit"))
+    assert fit.circle_source == "mask_fit" and abs(fit.mask - s.occlusion) < 0.02
     assert abs(res.colour - s.occlusion) < 0.04
     assert res.fused == pytest.approx(0.6 * res.colour + 0.4 * res.mask)
 
@@ -123,7 +125,44 @@ def test_fruit_hidden_by_another_fruit():
     s.image[front] = (190, 30, 25)
     visible = s.amodal & ~front
     truth = 1 - visible.sum() / s.amodal.sum()
-    res = occlusion_rate(s.image, s.box, visible)
-    assert res.circle_source == "mask_fit"
-    assert abs(res.circle[2] - 40.0) < 0.7 and abs(res.mask - truth) < 0.02
+    for circle in ("median", "fit"):
+        res = occlusion_rate(s.image, s.box, visible, OcclusionParams(circle=circle))
+        assert res.circle_source == {"median": "median_of_3", "fit": "mask_fit"}[circle]
+        assert abs(res.circle[2] - 40.0) < 0.7 and abs(res.mask - truth) < 0.02
     assert truth > 0.15 and res.colour < 0.01  # the documented blind spot of the colour method
+
+
+def test_median_disc_outvotes_one_wrong_fit(monkeypatch):
+    # a predicted mask's contour fit can lock on a much larger circle (a spill onto a leaf or a
+    # neighbour); the element-wise median of the three fits keeps the two that agree
+    import fruitnet.harvest.occlusion as occ
+    from fruitnet.harvest.diameter import DiameterResult
+
+    s = make_scene(radius=16.0, occluder_frac=0.3, seed=2)
+    mask = coarse_mask(s.visible, shift=0)
+    cx, cy = s.center
+    fits = {"mask": (cx + 7.0, cy - 7.0, 24.0), "guided": (cx + 0.2, cy, 16.1),
+            "edges": (cx, cy - 0.1, 15.9)}  # fmt: skip
+    seen = []
+
+    def fake(image, box, params=None, mask=None):
+        seen.append(params.source)
+        x, y, r = fits[params.source]
+        return DiameterResult(center_px=(x, y), radius_px=r, diameter_px=2 * r, valid=True)
+
+    monkeypatch.setattr(occ, "estimate_diameter", fake)
+    res = occlusion_rate(s.image, s.box, mask)
+    assert sorted(seen) == ["edges", "guided", "mask"] and res.circle_source == "median_of_3"
+    assert res.circle == pytest.approx((cx + 0.2, cy - 0.1, 16.1))
+    fits["guided"] = None  # an invalid fit drops out: the median of the other two
+    fake_invalid = fake
+
+    def some_invalid(image, box, params=None, mask=None):
+        if fits[params.source] is None:
+            return DiameterResult(reason="no circle")
+        return fake_invalid(image, box, params, mask)
+
+    monkeypatch.setattr(occ, "estimate_diameter", some_invalid)
+    res = occlusion_rate(s.image, s.box, mask)
+    assert res.circle_source == "median_of_2"
+    assert res.circle == pytest.approx((cx + 3.5, cy - 3.55, 19.95))
