@@ -28,7 +28,12 @@ amodal oracle must give a zero occlusion error) and bounds what a model can reac
 Usage::
 
     python benchmarks/seg_harvest_accuracy.py --data DIR [--weights [NAME=]W.pt ...] [--oracle]
-        [--split val] [--n 100] [--json results.json] [--md results.md]
+        [--circle median,fit] [--split val] [--n 100] [--json results.json] [--md results.md]
+
+``--circle`` runs every mask model once per visible-mask reference disc
+(``OcclusionParams.circle``: ``median`` of the contour / guided-edge / image-edge circles, the
+default, or ``fit``, the contour's alone); ``post ms/fruit`` is the CPU time of the pipeline's
+post-processing per detected fruit (model excluded).
 """
 
 from __future__ import annotations
@@ -153,14 +158,14 @@ def match(recs: list, fruits: list[dict], thr: float) -> list[tuple[int, int]]:
     return pairs
 
 
-def evaluate(predict, kind: str, args) -> dict:
-    """Run one model over the split; per matched fruit samples and the counts."""
+def evaluate(predict, kind: str, args, circle: str = "median") -> dict:
+    """Run one model over the split; per matched fruit samples and the counts. ``circle`` is
+    the visible-mask reference disc (``OcclusionParams.circle``)."""
     # one pipeline per variety, the colour rule set for it; process() is given the detections
-    pipes = {
-        c: HarvestPipeline(predict, steps=STEPS, occlusion=OcclusionParams(hue_ranges=hues))
-        for c, hues in VARIETY_HUES.items()
-    }
+    occ = {c: OcclusionParams(hue_ranges=hues, circle=circle) for c, hues in VARIETY_HUES.items()}
+    pipes = {c: HarvestPipeline(predict, steps=STEPS, occlusion=o) for c, o in occ.items()}
     samples, n_gt, n_pred, n_img, t0 = [], 0, 0, 0, time.perf_counter()
+    post, n_post = 0.0, 0  # CPU seconds of one pipeline's process() and the fruits it saw
     for stem, image, depth, cam, gt in frames(args.data, args.split, args.n):
         n_img += 1
         dets = predict(image, gt)
@@ -170,7 +175,9 @@ def evaluate(predict, kind: str, args) -> dict:
         recs = {}
         for c in sorted(wanted):
             pipes[c].camera = cam
+            c0 = time.process_time()
             recs[c] = pipes[c].process(image, dets, depth)
+            post, n_post = post + time.process_time() - c0, n_post + len(recs[c])
         first = recs[min(wanted)]
         valid = [i for i, r in enumerate(first) if r.valid]
         n_pred += len(valid)
@@ -206,6 +213,7 @@ def evaluate(predict, kind: str, args) -> dict:
         "gt_fruits": n_gt,
         "predicted_fruits": n_pred,
         "seconds": round(secs, 1),
+        "post_ms_per_fruit": round(1e3 * post / n_post, 2) if n_post else None,
         "samples": samples,
     }
 
@@ -269,8 +277,8 @@ def markdown(results: dict[str, dict]) -> str:
         "## Summary",
         "",
         "| model | masks | images | GT fruits | matched | with occlusion | "
-        "occlusion RMSE | diameter px med. % | diameter mm med. % | pose med. ° |",
-        "|---|---|---|---|---|---|---|---|---|---|",
+        "occlusion RMSE | diameter px med. % | diameter mm med. % | pose med. ° | post ms/fruit |",
+        "|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for m, r in results.items():
         pose = r.get("pose", {}).get("all", {}).get("median_deg")
@@ -279,7 +287,8 @@ def markdown(results: dict[str, dict]) -> str:
             f"| {m} | {r['kind']} | {r['images']} | {r['gt_fruits']} | {r['matched']} | "
             f"{fmt(r['with_occlusion'], '.1%')} | {fmt(occ)} | "
             f"{fmt(r['diameter']['px']['median_pct'], '.2f')} | "
-            f"{fmt(r['diameter']['mm']['median_pct'], '.2f')} | {fmt(pose, '.1f')} |"
+            f"{fmt(r['diameter']['mm']['median_pct'], '.2f')} | {fmt(pose, '.1f')} | "
+            f"{fmt(r['post_ms_per_fruit'], '.2f')} |"
         )
     lines += ["", "## Occlusion RMSE of the reported value (n)", ""]
     lines += ["| group | " + " | ".join(names) + " |", "|---" * (len(names) + 1) + "|"]
@@ -335,6 +344,12 @@ def main(argv: list[str] | None = None) -> int:
         "--boxes-too", action="store_true",
         help="also run each mask model with its masks dropped: the colour rule on the same boxes",
     )  # fmt: skip
+    ap.add_argument(
+        "--circle",
+        type=lambda v: v.split(","),
+        default=["median"],
+        help="visible-mask reference discs to compare, e.g. median,fit (OcclusionParams.circle)",
+    )
     ap.add_argument("--split", default="val")
     ap.add_argument("--n", type=int, default=None, help="first N images (default: all)")
     ap.add_argument("--conf", type=float, default=0.25)
@@ -358,8 +373,10 @@ def main(argv: list[str] | None = None) -> int:
         models += [(f"oracle-{k}", k.split("-")[0], oracle(k, names)) for k in kinds]
     results = {}
     for name, kind, predict in models:
-        print(f"{name}: {kind} …", file=sys.stderr, flush=True)
-        results[name] = summarise(evaluate(predict, kind, args))
+        for circle in args.circle if kind != "box" else args.circle[:1]:
+            label = name if circle == args.circle[0] else f"{name} (circle={circle})"
+            print(f"{label}: {kind} …", file=sys.stderr, flush=True)
+            results[label] = summarise(evaluate(predict, kind, args, circle))
     if args.json:
         meta = {k: str(v) if isinstance(v, Path) else v for k, v in vars(args).items()}
         args.json.write_text(json.dumps({"args": meta, "models": results}, indent=1))

@@ -28,8 +28,13 @@ def bench():
 def test_oracle_masks_give_exact_amodal_and_close_visible_occlusion(bench, tmp_path, capsys):
     generate_dataset(tmp_path / "d", train=0, val=3, imgsz=192, seed=1, workers=1)
     out = tmp_path / "r.json"
-    assert bench.main(["--data", str(tmp_path / "d"), "--oracle", "--json", str(out)]) == 0
+    argv = ["--data", str(tmp_path / "d"), "--oracle", "--circle", "median,fit", "--json", str(out)]
+    assert bench.main(argv) == 0
     models = json.loads(out.read_text())["models"]
+    # every mask model once per reference disc, a box model once
+    assert "oracle-visible (circle=fit)" in models and "oracle-box (circle=fit)" not in models
+    fit = models["oracle-visible (circle=fit)"]
+    assert fit["occlusion"]["all"]["occlusion"]["rmse"] < 0.1 and fit["post_ms_per_fruit"] > 0
     amodal, visible, box = models["oracle-amodal"], models["oracle-visible"], models["oracle-box"]
     assert amodal["matched"] == amodal["gt_fruits"] > 5  # GT boxes match themselves
     assert amodal["occlusion"]["all"]["occlusion"]["rmse"] < 1e-4
