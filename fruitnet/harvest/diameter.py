@@ -73,11 +73,12 @@ class DiameterParams:
             mask's boundary, oriented by it: :func:`~fruitnet.harvest.edges.guided_edges`; the
             mask's contour must lie inside the circle). Without a mask, ``"edges"``.
         guide_band: See ``source="guided"``.
-        mask_outside: With ``source="mask"``, the largest fraction of the mask contour allowed
-            outside a candidate circle (a visible mask lies inside its fruit's disc).
-        mask_radius_max: ``radius_range`` upper bound for mask contours.
-        mask_center_slack: ``center_slack`` for mask contours.
-        mask_min_inlier_ratio: ``min_inlier_ratio`` for mask contours.
+        mask_outside: With ``source="mask"`` or ``"guided"``, the largest fraction of the mask
+            contour allowed outside a candidate circle (a visible mask lies inside its fruit's
+            disc).
+        mask_radius_max: ``radius_range`` upper bound for mask contours (and guided edges).
+        mask_center_slack: ``center_slack`` for mask contours (and guided edges).
+        mask_min_inlier_ratio: ``min_inlier_ratio`` for mask contours (and guided edges).
         depth_reference: ``"centre"`` (sphere-corrected, default) or ``"surface"`` (Zhu et al.).
         depth_radius: Normalised radius of the disc whose depths are used, in ``(0, 1]``.
         min_depth_pixels: Fewest valid depth pixels needed for a millimetre value.
