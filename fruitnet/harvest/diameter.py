@@ -218,6 +218,7 @@ def estimate_diameter(
     params: DiameterParams | None = None,
     mask: np.ndarray | None = None,
     depth_mask: np.ndarray | None = None,
+    cache: dict | None = None,
 ) -> DiameterResult:
     """Fit the fruit's circular contour inside ``box`` and measure its diameter.
 
@@ -235,6 +236,9 @@ def estimate_diameter(
             with ``params.source="mask"``.
         depth_mask: Optional ``[H, W]`` bool mask restricting the depth pixels instead of
             ``mask`` (fit the contour of an amodal mask, take depth on the visible one).
+        cache: Optional dict shared by calls on the same ``image``, ``box`` and ``mask`` with
+            different ``params.source`` (several circles of one fruit): the ROI's image edges
+            and mask contour are then extracted once.
 
     Returns:
         A :class:`DiameterResult`; invalid (with a reason) instead of raising on bad input.
@@ -251,13 +255,29 @@ def estimate_diameter(
     if x2 - x1 < 4 or y2 - y1 < 4:
         return DiameterResult(reason="box too small inside the image")
     use_mask = p.source != "edges" and mask is not None and np.shape(mask)[:2] == (h, w)
+    cache = {} if cache is None else cache
+    window = (x1, y1, x2, y2)
+
+    def image_edges() -> EdgePoints:
+        key = ("edges", window, repr(p.edges))
+        if key not in cache:
+            cache[key] = extract_edges(np.ascontiguousarray(image[y1:y2, x1:x2]), p.edges)
+        return cache[key]
+
+    def contour() -> EdgePoints:
+        key = ("mask", window)
+        if key not in cache:
+            cache[key] = mask_edges(np.asarray(mask, bool)[y1:y2, x1:x2])
+        return cache[key]
+
     if use_mask and p.source == "mask":
-        edges = mask_edges(np.asarray(mask, bool)[y1:y2, x1:x2])
+        edges = contour()
     elif use_mask:
-        roi = np.ascontiguousarray(image[y1:y2, x1:x2])
-        edges = guided_edges(roi, np.asarray(mask, bool)[y1:y2, x1:x2], p.edges, p.guide_band)
+        roi_mask = np.asarray(mask, bool)[y1:y2, x1:x2]
+        edges = guided_edges(None, roi_mask, band=p.guide_band, edges=image_edges(),
+                             contour=contour())  # fmt: skip
     else:
-        edges = extract_edges(np.ascontiguousarray(image[y1:y2, x1:x2]), p.edges)
+        edges = image_edges()
     result = DiameterResult(n_points=len(edges.points), channel=edges.channel)
     _fit_circle(result, edges, b, (x1, y1), p)
     if result.valid and drop_non_finite(result, ("center_px", "radius_px", "diameter_px")):

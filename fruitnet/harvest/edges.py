@@ -282,7 +282,12 @@ def mask_edges(mask: np.ndarray) -> EdgePoints:
 
 
 def guided_edges(
-    roi_rgb: np.ndarray, mask: np.ndarray, params: EdgeParams | None = None, band: float = 2.5
+    roi_rgb: np.ndarray | None,
+    mask: np.ndarray,
+    params: EdgeParams | None = None,
+    band: float = 2.5,
+    edges: EdgePoints | None = None,
+    contour: EdgePoints | None = None,
 ) -> EdgePoints:
     """Image edge points near the contour of a (predicted) fruit mask, oriented outwards.
 
@@ -293,11 +298,13 @@ def guided_edges(
     each normal flipped to point out of the mask (so the signed RANSAC test of mask contours
     applies), and the mask's contour as :attr:`EdgePoints.enclose` (a fitted circle must hold
     the mask, not the edge points, which include background edges just outside it).
-    ``channel`` is ``"guided:<channel of the image edges>"``.
+    ``channel`` is ``"guided:<channel of the image edges>"``. ``edges`` (:func:`extract_edges`
+    of the ROI) and ``contour`` (:func:`mask_edges` of the mask), when already computed, are
+    reused; ``roi_rgb`` is then not read.
     """
     m = np.ascontiguousarray(mask, np.uint8)
-    edges = extract_edges(roi_rgb, params)
-    contour = mask_edges(m)
+    edges = extract_edges(roi_rgb, params) if edges is None else edges
+    contour = mask_edges(m) if contour is None else contour
     empty = EdgePoints(np.zeros((0, 2)), np.zeros((0, 2)), f"guided:{edges.channel}", True)
     if not len(edges.points) or not len(contour.points):
         return empty

@@ -332,8 +332,9 @@ def _reference_circle(
     if p.circle == "median" and mask is not None:
         # a predicted mask's outline is a pixel or two off, the image edges have texture and
         # neighbours in them: each cue alone goes wrong on some fruits, rarely two at once
-        fits = [estimate_diameter(image, box, params=replace(base, source=s), mask=mask)
-                for s in MEDIAN_SOURCES]  # fmt: skip
+        shared: dict = {}  # the ROI's image edges and mask contour, extracted once
+        fits = [estimate_diameter(image, box, params=replace(base, source=s), mask=mask,
+                                  cache=shared) for s in MEDIAN_SOURCES]  # fmt: skip
         circles = [(*f.center_px, f.radius_px) for f in fits if f.valid]
         if circles:
             cx, cy, r = np.median(np.asarray(circles, np.float64), axis=0)

@@ -123,3 +123,29 @@ def test_guided_edges_keep_points_near_the_mask_and_point_out_of_it():
     assert np.mean((radial * edges.normals).sum(1) > 0.8 * dist) > 0.95  # outwards
     # no mask, no points
     assert len(guided_edges(roi, np.zeros_like(mask)).points) == 0
+
+
+def test_a_shared_cache_extracts_once_and_changes_nothing(monkeypatch):
+    import fruitnet.harvest.diameter as dia
+
+    s = make_scene(radius=16.0, occluder_frac=0.3, seed=1)
+    mask = coarse_mask(s.visible, shift=0)
+    sources = ("mask", "guided", "edges")
+    alone = [estimate_diameter(s.image, s.box, params=DiameterParams(source=k), mask=mask)
+             for k in sources]  # fmt: skip
+    calls = {"extract": 0, "mask": 0}
+    for name, key in (("extract_edges", "extract"), ("mask_edges", "mask")):
+        real = getattr(dia, name)
+
+        def counted(*a, _real=real, _key=key, **k):
+            calls[_key] += 1
+            return _real(*a, **k)
+
+        monkeypatch.setattr(dia, name, counted)
+    cache: dict = {}
+    shared = [estimate_diameter(s.image, s.box, params=DiameterParams(source=k), mask=mask,
+                                cache=cache) for k in sources]  # fmt: skip
+    assert calls == {"extract": 1, "mask": 1}
+    for a, b in zip(alone, shared):
+        assert a.valid and b.valid and a.channel == b.channel
+        assert a.center_px == b.center_px and a.radius_px == b.radius_px

@@ -145,7 +145,7 @@ def test_median_disc_outvotes_one_wrong_fit(monkeypatch):
             "edges": (cx, cy - 0.1, 15.9)}  # fmt: skip
     seen = []
 
-    def fake(image, box, params=None, mask=None):
+    def fake(image, box, params=None, mask=None, cache=None):
         seen.append(params.source)
         x, y, r = fits[params.source]
         return DiameterResult(center_px=(x, y), radius_px=r, diameter_px=2 * r, valid=True)
@@ -157,7 +157,7 @@ def test_median_disc_outvotes_one_wrong_fit(monkeypatch):
     fits["guided"] = None  # an invalid fit drops out: the median of the other two
     fake_invalid = fake
 
-    def some_invalid(image, box, params=None, mask=None):
+    def some_invalid(image, box, params=None, mask=None, cache=None):
         if fits[params.source] is None:
             return DiameterResult(reason="no circle")
         return fake_invalid(image, box, params, mask)
