@@ -6,10 +6,11 @@ For every image of a split written by :func:`fruitnet.data.synthetic.generate_da
 ground-truth fruits (box IoU ≥ 0.5 against the GT visible box, greedily by score, class-agnostic)
 → errors:
 
-* occlusion RMSE of the value the pipeline reports (amodal mask, else visible mask against the
-  circle fitted on its contour, else the colour rule), overall, by cultivar and by GT occlusion
-  band, and the fraction of matched fruits that got a value;
-* the circle-fit (visible mask) and amodal estimates side by side on the same predictions;
+* occlusion RMSE of the value the pipeline reports (with an amodal mask the visible mask against
+  the disc fitted on the outline the amodal mask confirms, else the visible mask against the disc
+  fitted on it and the image, else the colour rule: :mod:`fruitnet.harvest.occlusion`), overall,
+  by cultivar and by GT occlusion band, and the fraction of matched fruits that got a value;
+* the disc (visible mask) and amodal-ratio estimates side by side on the same predictions;
 * diameter median % error (px, and mm with the rendered depth) of fruits at most 30 % occluded
   and not cut by the frame;
 * tomato datasets: calyx pose angle error (GT ``pose_angle_deg``) by the same bands.
@@ -23,12 +24,16 @@ else tomato ripeness class, else the hue of ``mean_rgb``).
 ``oracle-amodal-boxcrop``: amodal masks cropped to the visible box, what cropping them to the
 detection box would cost; fruitnet's assembly crops amodal masks to the wider
 :func:`~fruitnet.ops.boxes.amodal_region` instead), which checks the benchmark itself (the
-amodal oracle must give a zero occlusion error) and bounds what a model can reach.
+amodal oracle's ratio estimate must have a zero error) and bounds what a model can reach.
+``--visible-too`` also runs each amodal model with its amodal masks dropped (its visible masks
+alone, what a visible-mask model would hand the pipeline), ``--boxes-too`` with all masks
+dropped (the colour rule on the same boxes).
 
 Usage::
 
     python benchmarks/seg_harvest_accuracy.py --data DIR [--weights [NAME=]W.pt ...] [--oracle]
-        [--circle median,fit] [--split val] [--n 100] [--json results.json] [--md results.md]
+        [--circle median,fit] [--visible-too] [--boxes-too] [--split val] [--n 100]
+        [--json results.json] [--md results.md]
 
 ``--circle`` runs every mask model once per visible-mask reference disc
 (``OcclusionParams.circle``: ``median`` of the contour / guided-edge / image-edge circles, the
@@ -48,6 +53,7 @@ import json
 import sys
 import time
 from collections.abc import Callable
+from dataclasses import replace
 from pathlib import Path
 
 import cv2
@@ -137,6 +143,15 @@ def _boxes_only(predict: Callable[[np.ndarray, dict], Detections]):
         return Detections(d.boxes, d.scores, d.classes, dict(d.names), image_shape=d.image_shape)
 
     return boxes
+
+
+def _visible_only(predict: Callable[[np.ndarray, dict], Detections]):
+    """The same detections without their amodal masks (what a visible-mask model would give)."""
+
+    def visible(image: np.ndarray, gt: dict) -> Detections:
+        return replace(predict(image, gt), amodal_masks=None)
+
+    return visible
 
 
 def match(recs: list, fruits: list[dict], thr: float) -> list[tuple[int, int]]:
@@ -302,7 +317,7 @@ def markdown(results: dict[str, dict]) -> str:
             "",
             f"## {m}: estimators on the same predictions (RMSE, n)",
             "",
-            "| group | circle fit (visible) | amodal | colour | circle fit where amodal |",
+            "| group | disc (visible mask) | amodal ratio | colour | disc where amodal |",
             "|---|---|---|---|---|",
         ]
         for g, row in r["occlusion"].items():
@@ -345,6 +360,10 @@ def main(argv: list[str] | None = None) -> int:
         help="also run each mask model with its masks dropped: the colour rule on the same boxes",
     )  # fmt: skip
     ap.add_argument(
+        "--visible-too", action="store_true",
+        help="also run each amodal model with its amodal masks dropped (its visible masks alone)",
+    )  # fmt: skip
+    ap.add_argument(
         "--circle",
         type=lambda v: v.split(","),
         default=["median"],
@@ -363,11 +382,14 @@ def main(argv: list[str] | None = None) -> int:
         ap.error("give --weights and/or --oracle")
     common.single_core()
     names = dataset_names(args.data)
-    models = [model(w, args) for w in args.weights]
+    trained = [model(w, args) for w in args.weights]
+    models = list(trained)
+    if args.visible_too:
+        models += [(f"{n} (visible masks)", "visible", _visible_only(fn))
+                   for n, k, fn in trained if k == "amodal"]  # fmt: skip
     if args.boxes_too:
-        models += [
-            (f"{n} (boxes only)", "box", _boxes_only(fn)) for n, k, fn in models if k != "box"
-        ]
+        models += [(f"{n} (boxes only)", "box", _boxes_only(fn))
+                   for n, k, fn in trained if k != "box"]  # fmt: skip
     if args.oracle:
         kinds = ("box", "visible", "amodal", "amodal-boxcrop")
         models += [(f"oracle-{k}", k.split("-")[0], oracle(k, names)) for k in kinds]

@@ -9,8 +9,9 @@ Two perceptions share one interface (:class:`Perception`):
   the prediction with the best IoU against the target's ground-truth visible box (at least
   ``min_iou``); ``confidence`` is its score, 0 when the detector misses the target. The occlusion
   rate comes from the detector's masks when it is a segmentation model
-  (:func:`fruitnet.harvest.occlusion.occlusion_rate`: amodal masks when the head predicts them,
-  else the visible mask against a fitted reference circle), else from the ground truth.
+  (:func:`fruitnet.harvest.occlusion.occlusion_rate`: the visible mask against a fitted
+  reference disc, fitted on the outline its amodal mask confirms when the head predicts amodal
+  masks), else from the ground truth.
 
 Every :class:`Observation` also carries the ground-truth ``visible_fraction``, which the metrics
 (visibility gain) use whatever the perception.

@@ -30,6 +30,7 @@ from fruitnet.harvest.circlefit import ransac_circle, sigmoid_refine
 from fruitnet.harvest.edges import (
     EdgeParams,
     EdgePoints,
+    confirmed_edges,
     extract_edges,
     guided_edges,
     mask_edges,
@@ -73,6 +74,9 @@ class DiameterParams:
             mask's boundary, oriented by it: :func:`~fruitnet.harvest.edges.guided_edges`; the
             mask's contour must lie inside the circle). Without a mask, ``"edges"``.
         guide_band: See ``source="guided"``.
+        amodal_band: With an ``amodal`` mask passed to :func:`estimate_diameter` (and
+            ``source="mask"`` or ``"guided"``), the points more than this many pixels inside it
+            are left out of the fit (:func:`~fruitnet.harvest.edges.confirmed_edges`).
         mask_outside: With ``source="mask"`` or ``"guided"``, the largest fraction of the mask
             contour allowed outside a candidate circle (a visible mask lies inside its fruit's
             disc).
@@ -99,6 +103,7 @@ class DiameterParams:
     seed: int = 0
     source: str = "edges"
     guide_band: float = 2.5
+    amodal_band: float = 2.0
     mask_outside: float = 0.05
     mask_radius_max: float = 1.2
     mask_center_slack: float = 0.75
@@ -111,7 +116,7 @@ class DiameterParams:
         check_fields(
             self,
             finite=("min_inlier_ratio", "center_slack", "mask_outside", "mask_min_inlier_ratio"),
-            positive=("epsilon", "mask_radius_max", "guide_band"),
+            positive=("epsilon", "mask_radius_max", "guide_band", "amodal_band"),
             non_negative=("margin", "alpha", "radius_range", "mask_center_slack"),
             integers={
                 "iterations": 1,
@@ -219,6 +224,7 @@ def estimate_diameter(
     mask: np.ndarray | None = None,
     depth_mask: np.ndarray | None = None,
     cache: dict | None = None,
+    amodal: np.ndarray | None = None,
 ) -> DiameterResult:
     """Fit the fruit's circular contour inside ``box`` and measure its diameter.
 
@@ -239,6 +245,12 @@ def estimate_diameter(
         cache: Optional dict shared by calls on the same ``image``, ``box`` and ``mask`` with
             different ``params.source`` (several circles of one fruit): the ROI's image edges
             and mask contour are then extracted once.
+        amodal: Optional ``[H, W]`` bool amodal (full-extent) mask of the fruit ``mask`` shows,
+            with ``params.source="mask"`` or ``"guided"``: only the points of the visible outline
+            it confirms as the fruit's own edge are fitted, not those where an occluder cuts the
+            fruit (:func:`~fruitnet.harvest.edges.confirmed_edges`, ``params.amodal_band``); all
+            of them when fewer than ``params.min_points`` are confirmed. The fitted circle must
+            still hold the whole visible contour.
 
     Returns:
         A :class:`DiameterResult`; invalid (with a reason) instead of raising on bad input.
@@ -278,8 +290,18 @@ def estimate_diameter(
                              contour=contour())  # fmt: skip
     else:
         edges = image_edges()
-    result = DiameterResult(n_points=len(edges.points), channel=edges.channel)
-    _fit_circle(result, edges, b, (x1, y1), p)
+    result = DiameterResult()
+    if use_mask and amodal is not None and np.shape(amodal)[:2] == (h, w):
+        pad = int(np.ceil(p.amodal_band)) + 2  # the amodal boundary just beyond the ROI counts
+        ax1, ay1, ax2, ay2 = max(x1 - pad, 0), max(y1 - pad, 0), min(x2 + pad, w), min(y2 + pad, h)
+        roi_amodal = np.asarray(amodal, bool)[ay1:ay2, ax1:ax2]
+        confirmed = confirmed_edges(edges, roi_amodal, p.amodal_band, (x1 - ax1, y1 - ay1))
+        if len(confirmed.points) >= p.min_points:
+            result = DiameterResult(n_points=len(confirmed.points), channel=confirmed.channel)
+            _fit_circle(result, confirmed, b, (x1, y1), p)
+    if not result.valid:  # no amodal mask, or no circle on the points it confirms
+        result = DiameterResult(n_points=len(edges.points), channel=edges.channel)
+        _fit_circle(result, edges, b, (x1, y1), p)
     if result.valid and drop_non_finite(result, ("center_px", "radius_px", "diameter_px")):
         result.valid, result.reason = False, "the fitted circle is not finite"
     if result.valid and depth is not None:

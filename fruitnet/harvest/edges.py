@@ -23,6 +23,7 @@ from fruitnet.harvest.inputs import check_fields
 __all__ = [
     "EdgeParams",
     "EdgePoints",
+    "confirmed_edges",
     "extract_edges",
     "guided_edges",
     "mask_edges",
@@ -320,3 +321,30 @@ def guided_edges(
     return EdgePoints(
         edges.points[keep], normals, empty.channel, signed=True, enclose=contour.points
     )
+
+
+def confirmed_edges(
+    edges: EdgePoints, amodal: np.ndarray, band: float = 2.0, origin: tuple[int, int] = (0, 0)
+) -> EdgePoints:
+    """The points of a visible outline that a (predicted) amodal mask confirms as the fruit's edge.
+
+    Where a fruit is hidden, its visible mask ends on the occluder's edge, inside the fruit's
+    full (amodal) extent; where it is seen, the visible outline is the fruit's own edge and runs
+    along the amodal mask's boundary. The amodal mask's boundary is itself a few pixels off (it
+    is guessed behind the occluder) but it tells the two apart: kept are the points of ``edges``
+    no deeper than ``band`` pixels inside ``amodal`` (distance to its nearest pixel outside).
+    ``amodal`` covers the points' ROI, whose ``(0, 0)`` is its pixel ``origin`` ``(x, y)``: give
+    it a few pixels beyond the ROI so its boundary there is known; beyond the array it is taken to
+    go on (an image's frame is not a fruit's edge). :attr:`EdgePoints.enclose` keeps the whole
+    outline (``edges.enclose``, or for a mask contour all its points), so a circle fitted on the
+    kept points must still hold the visible mask.
+    """
+    m = np.ascontiguousarray(amodal, np.uint8)
+    enclose = edges.points if edges.enclose is None else edges.enclose
+    if not len(edges.points) or not m.any() or m.all():
+        return EdgePoints(edges.points, edges.normals, edges.channel, edges.signed, enclose)
+    depth = cv2.distanceTransform(m, cv2.DIST_L2, 5)
+    xs = np.clip(np.rint(edges.points[:, 0] + origin[0]).astype(int), 0, m.shape[1] - 1)
+    ys = np.clip(np.rint(edges.points[:, 1] + origin[1]).astype(int), 0, m.shape[0] - 1)
+    keep = depth[ys, xs] <= band
+    return EdgePoints(edges.points[keep], edges.normals[keep], edges.channel, edges.signed, enclose)

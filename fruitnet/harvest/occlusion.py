@@ -29,17 +29,27 @@ below ``negligible`` (6 %) become ``negligible_value`` (0.1 %), as in the paper.
 ``w_c ρ_colour + w_m ρ_mask`` (0.6 / 0.4), or whichever estimate exists;
 :func:`calibrate_occlusion` grid-searches ``w_c`` like the paper.
 
-Amodal estimate: a segmentation model that also predicts the fruit's full (amodal) extent gives
+Amodal estimates: a segmentation model that also predicts the fruit's full (amodal) extent gives
 the occlusion rate without any reference circle (:func:`amodal_occlusion`)::
 
     ρ_amodal = 1 - |visible ∩ amodal| / |amodal|
 
-The value a caller acts on (``OcclusionResult.value``, its ``source``) is the amodal estimate
-when there is one, else the mask estimate when there is a visible mask (the colour rule is a
-box-only fallback: it needs the variety's ``hue_ranges`` and cannot see a fruit hidden by another
-fruit; ``fuse_mask=True`` reports the paper's fusion instead), else the colour estimate. With a
-mask the reference disc always exists (at worst the circle inscribed in the box), so every
-fruit with a mask gets a value whatever its colour.
+and it tells which stretches of the visible outline are the fruit's own edge (on the amodal
+mask's boundary) and which an occluder cuts (inside it): the reference disc's fits then use only
+the former (``estimate_diameter(amodal=...)``, :func:`~fruitnet.harvest.edges.confirmed_edges`)
+and the mask estimate becomes ``ρ_mask`` against that disc. A predicted amodal mask's own outline
+is guessed behind the occluder and its area errs by several per cent even on unhidden fruit,
+where the visible and amodal masks should coincide; the disc's outline comes from the visible
+mask and the image. So with an amodal mask the value to act on is, by default, this
+amodal-confirmed disc estimate (``OcclusionParams.amodal_value="disc"``, source
+``"amodal_disc"``), or ``ρ_amodal`` with ``amodal_value="ratio"`` (source ``"amodal"``).
+
+The value a caller acts on (``OcclusionResult.value``, its ``source``) is one of those amodal
+estimates when there is an amodal mask, else the mask estimate when there is a visible mask (the
+colour rule is a box-only fallback: it needs the variety's ``hue_ranges`` and cannot see a fruit
+hidden by another fruit; ``fuse_mask=True`` reports the paper's fusion instead), else the colour
+estimate. With a mask the reference disc always exists (at worst the circle inscribed in the
+box), so every fruit with a mask gets a value whatever its colour.
 """
 
 from __future__ import annotations
@@ -67,6 +77,7 @@ __all__ = [
 
 RED_HUES = ((0, 15), (165, 180))
 CIRCLES = ("median", "fit", "enclosing")
+AMODAL_VALUES = ("disc", "ratio")
 # circle sources of the "median" reference disc: the mask's contour, the image edges it guides,
 # the image edges alone (see DiameterParams.source)
 MEDIAN_SOURCES = ("mask", "guided", "edges")
@@ -97,6 +108,10 @@ class OcclusionParams:
         diameter: Parameters of the circle fit.
         fuse_mask: With a visible mask (and no amodal mask), report the fused colour/mask
             value (Zhang et al.) as ``value`` instead of the mask estimate alone.
+        amodal_value: With an amodal mask, the ``value``: ``"disc"`` (the visible mask against
+            the reference disc fitted on the outline the amodal mask confirms, source
+            ``"amodal_disc"``) or ``"ratio"`` (``1 - |visible ∩ amodal| / |amodal|``, source
+            ``"amodal"``). See the module docstring.
     """
 
     hue_ranges: tuple[tuple[int, int], ...] = RED_HUES
@@ -112,6 +127,7 @@ class OcclusionParams:
     circle: str = "median"
     diameter: DiameterParams | None = None
     fuse_mask: bool = False
+    amodal_value: str = "disc"
 
     def __post_init__(self) -> None:
         check_fields(
@@ -129,6 +145,11 @@ class OcclusionParams:
             raise ValueError(
                 f"OcclusionParams.circle must be one of {CIRCLES}, got {self.circle!r}"
             )
+        if self.amodal_value not in AMODAL_VALUES:
+            raise ValueError(
+                f"OcclusionParams.amodal_value must be one of {AMODAL_VALUES}, "
+                f"got {self.amodal_value!r}"
+            )
 
 
 @dataclass
@@ -141,7 +162,8 @@ class OcclusionResult:
         fused: Fused colour/mask value (``None`` if neither estimate exists).
         amodal: ``1 - |visible ∩ amodal| / |amodal|`` (``None`` without both masks).
         value: The estimate to act on (see the module docstring).
-        source: Which estimate ``value`` is: ``"amodal"``, ``"mask"``, ``"fused"`` or
+        source: Which estimate ``value`` is: ``"amodal_disc"`` (``mask`` against a disc fitted
+            on the outline the amodal mask confirms), ``"amodal"``, ``"mask"``, ``"fused"`` or
             ``"colour"`` (empty when there is none).
         circle: Reference disc ``(cx, cy, r)`` in image pixels.
         circle_source: ``"given"``, ``"median_of_<n>"`` (of ``n`` valid fits),
@@ -216,7 +238,13 @@ def amodal_occlusion(visible: np.ndarray, amodal: np.ndarray) -> float | None:
 
 def _choose(result: OcclusionResult, has_mask: bool, p: OcclusionParams) -> None:
     """Fill ``value``/``source``/``valid`` from the estimates (see the module docstring)."""
-    if result.amodal is not None:
+    # the disc was fitted on the visible outline the amodal mask confirms (not given, and not
+    # the enclosing circle of a mask no circle could be fitted on)
+    fitted = result.circle_source.startswith("median_of_") or result.circle_source == "mask_fit"
+    use_disc = fitted and result.mask is not None and p.amodal_value == "disc"
+    if result.amodal is not None and use_disc:
+        result.value, result.source = result.mask, "amodal_disc"
+    elif result.amodal is not None:
         result.value, result.source = result.amodal, "amodal"
     elif has_mask and result.mask is not None and not (p.fuse_mask and result.colour is not None):
         result.value, result.source = result.mask, "mask"
@@ -246,7 +274,9 @@ def occlusion_rate(
         params: Method parameters.
         circle: Optional reference disc ``(cx, cy, r)`` (e.g. from a diameter result).
         amodal: Optional ``[H, W]`` bool amodal (full-extent) mask of this fruit; with ``mask``
-            it gives :attr:`OcclusionResult.amodal`, which becomes the ``value``.
+            it gives :attr:`OcclusionResult.amodal` and selects the outline the reference disc
+            is fitted on (unless ``circle`` is given); the ``value`` is then one of the two
+            (``params.amodal_value``).
 
     Returns:
         An :class:`OcclusionResult` (invalid with a reason on bad input); its rates lie in
@@ -271,7 +301,7 @@ def occlusion_rate(
     colour_px = fruit_colour_mask(image[y1:y2, x1:x2], p)
     source = "given"
     if circle is None:
-        circle, source = _reference_circle(image, b, colour_px, (x1, y1), mask, p)
+        circle, source = _reference_circle(image, b, colour_px, (x1, y1), mask, p, amodal)
     if circle is None:
         return OcclusionResult(reason="no reference circle: no fruit edge or colour pixels")
     if np.size(circle) != 3 or not (is_finite(circle) and circle[2] > 0):
@@ -325,6 +355,7 @@ def _reference_circle(
     offset: tuple[int, int],
     mask: np.ndarray | None,
     p: OcclusionParams,
+    amodal: np.ndarray | None = None,
 ) -> tuple[tuple[float, float, float] | None, str]:
     if p.circle not in CIRCLES:
         raise ValueError(f"OcclusionParams.circle must be one of {CIRCLES}, got {p.circle!r}")
@@ -334,7 +365,7 @@ def _reference_circle(
         # neighbours in them: each cue alone goes wrong on some fruits, rarely two at once
         shared: dict = {}  # the ROI's image edges and mask contour, extracted once
         fits = [estimate_diameter(image, box, params=replace(base, source=s), mask=mask,
-                                  cache=shared) for s in MEDIAN_SOURCES]  # fmt: skip
+                                  cache=shared, amodal=amodal) for s in MEDIAN_SOURCES]  # fmt: skip
         circles = [(*f.center_px, f.radius_px) for f in fits if f.valid]
         if circles:
             cx, cy, r = np.median(np.asarray(circles, np.float64), axis=0)
@@ -342,7 +373,7 @@ def _reference_circle(
     elif p.circle != "enclosing":
         tries = [(replace(base, source="mask"), "mask_fit")] if mask is not None else []
         for params, source in tries + [(replace(base, source="edges"), "fit")]:
-            fit = estimate_diameter(image, box, params=params, mask=mask)
+            fit = estimate_diameter(image, box, params=params, mask=mask, amodal=amodal)
             if fit.valid:
                 return (*fit.center_px, fit.radius_px), source
     if mask is not None:

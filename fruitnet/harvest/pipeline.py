@@ -117,10 +117,12 @@ class HarvestPipeline:
             fitted on the contour of the amodal mask (``amodal_masks``); with a visible mask
             only, on the image edges within the mask (``mask_diameter="edges"``, falling back
             to the mask's contour) or on its contour (``"contour"``); without masks on the
-            image edges. Occlusion comes from the amodal mask, else the visible mask against a
-            reference disc (``OcclusionParams.circle``: by default the median of the circles
-            fitted on the mask's contour, on the image edges along it and on the image edges),
-            else the colour rule (see :class:`FruitRecord`).
+            image edges. Occlusion is the visible mask against a reference disc
+            (``OcclusionParams.circle``: by default the median of the circles fitted on the
+            mask's contour, on the image edges along it and on the image edges), fitted with an
+            amodal mask on the stretches of the outline it confirms as the fruit's own edge
+            (``OcclusionParams.amodal_value="ratio"``: ``1 - visible/amodal`` instead), else the
+            colour rule (see :class:`FruitRecord`).
         camera: Intrinsics, or a path to a camera file (needed for mm and 3-D outputs).
         steps: Subset of :data:`STEPS` to run (default: all).
         hand_eye: Camera mounting, for base-frame outputs.
@@ -140,8 +142,7 @@ class HarvestPipeline:
             masks give a 2.2 % median diameter error by their contour and 1.3 % by the edges
             (``benchmarks/seg_harvest_accuracy.py``).
         use_amodal: Use the detections' amodal masks when they carry them; ``False`` treats an
-            amodal model as a visible-mask one (its visible masks, circle fit and edges), which
-            measured better for the 20-epoch yolov8n-seg-amodal of the README.
+            amodal model as a visible-mask one (its visible masks, circle fit and edges).
         direction: A next-best-view model for fruits the decision sends exploring: a
             :class:`~fruitnet.active.direction.DirectionPredictor`, the path of its checkpoint
             (``best.pt``, or its ONNX export ``best.onnx``), or anything with

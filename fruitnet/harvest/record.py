@@ -15,10 +15,12 @@ class FruitRecord:
 
     ``*_avg`` fields are moving averages over the fruit's track (only when tracking).
     ``occlusion`` is the estimate named by ``occlusion_source`` (see
-    :func:`~fruitnet.harvest.occlusion.occlusion_rate`): ``"amodal"`` (``occlusion_amodal``,
-    from a model predicting amodal masks), ``"mask"`` (``occlusion_mask``: the visible mask
-    against the circle fitted on its contour), ``"colour"`` (``occlusion_colour``, box-only
-    models) or ``"fused"``.
+    :func:`~fruitnet.harvest.occlusion.occlusion_rate`): ``"mask"`` (``occlusion_mask``: the
+    visible mask against the reference disc fitted on its contour and the image),
+    ``"amodal_disc"`` (``occlusion_mask`` of a model predicting amodal masks too: the disc fitted
+    on the outline its amodal mask confirms), ``"amodal"`` (``occlusion_amodal``,
+    ``1 - visible/amodal``, with ``OcclusionParams.amodal_value="ratio"``), ``"colour"``
+    (``occlusion_colour``, box-only models) or ``"fused"``.
     ``notes`` collects the reasons of every step that could not produce its value. Every number
     of a valid record is finite (a value that cannot be is ``None``, with a note). ``valid`` is
     False when the detection itself is unusable (a box or confidence that is not finite, a

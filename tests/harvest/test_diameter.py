@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from fruitnet.harvest.diameter import DiameterParams, contour_coverage, estimate_diameter
-from fruitnet.harvest.edges import guided_edges
+from fruitnet.harvest.edges import confirmed_edges, guided_edges, mask_edges
 
 from .scenes import coarse_mask, make_scene
 
@@ -149,3 +149,49 @@ def test_a_shared_cache_extracts_once_and_changes_nothing(monkeypatch):
     for a, b in zip(alone, shared):
         assert a.valid and b.valid and a.channel == b.channel
         assert a.center_px == b.center_px and a.radius_px == b.radius_px
+
+
+def test_confirmed_edges_drop_the_outline_an_occluder_cuts():
+    s = make_scene(radius=30.0, occluder_frac=0.4, seed=2)
+    x1, y1, x2, y2 = (int(v) for v in s.box)
+    roi = (slice(y1 - 4, y2 + 4), slice(x1 - 4, x2 + 4))
+    contour = mask_edges(s.visible[roi])
+    centre = np.array(s.center) - (x1 - 4, y1 - 4)
+    leaf_x = s.center[0] + s.radius - 2 * s.radius * 0.4 - (x1 - 4)  # the cut, in ROI x
+    kept = confirmed_edges(contour, s.amodal[roi], band=2.0)
+    on_arc = np.abs(np.hypot(*(contour.points - centre).T) - s.radius) < 1.0
+    on_cut = np.abs(contour.points[:, 0] - leaf_x) < 1.0
+    assert on_cut.sum() > 20 and on_arc.sum() > 80
+    r = np.hypot(*(kept.points - centre).T)
+    assert np.all(np.abs(r - s.radius) < 2.5)  # only the fruit's own edge is left...
+    assert len(kept.points) >= on_arc.sum() - 8  # ...nearly all of it (a corner may go)
+    np.testing.assert_array_equal(kept.enclose, contour.points)  # the circle must hold it all
+    # a coarse amodal mask, two pixels off, still tells the arc from the cut
+    off = confirmed_edges(contour, np.roll(s.amodal, (2, -2), (0, 1))[roi], band=2.0)
+    cut_kept = np.abs(off.points[:, 0] - leaf_x) < 1.0  # only where the cut meets the arc
+    assert cut_kept.sum() < 0.2 * on_cut.sum() and len(off.points) > 0.5 * on_arc.sum()
+    # an empty amodal mask confirms nothing away: all points stay
+    assert len(confirmed_edges(contour, np.zeros_like(s.amodal[roi])).points) == len(contour.points)
+
+
+@pytest.mark.parametrize("source", ["mask", "guided"])
+def test_diameter_with_an_amodal_mask_fits_the_confirmed_outline(source):
+    s = make_scene(radius=24.0, occluder_frac=0.45, seed=4)
+    mask = coarse_mask(s.visible, shift=0)
+    p = DiameterParams(source=source)
+    plain = estimate_diameter(s.image, s.box, params=p, mask=mask)
+    conf = estimate_diameter(s.image, s.box, params=p, mask=mask, amodal=s.amodal)
+    assert plain.valid and conf.valid
+    assert conf.n_points < plain.n_points  # the cut's points were left out
+    assert abs(conf.radius_px - s.radius) < 1.0
+    np.testing.assert_allclose(conf.center_px, s.center, atol=1.0)
+    # an amodal mask that confirms too few points (all lie deep inside it): the whole outline
+    huge = make_scene(radius=120.0, center=s.center).amodal
+    again = estimate_diameter(s.image, s.box, params=p, mask=mask, amodal=huge)
+    assert (again.center_px, again.radius_px, again.n_points) == (
+        plain.center_px, plain.radius_px, plain.n_points
+    )  # fmt: skip
+    # the image edges alone take no mask, so no amodal mask either
+    e = DiameterParams(source="edges")
+    edges = estimate_diameter(s.image, s.box, params=e, mask=mask, amodal=s.amodal)
+    assert edges.n_points == estimate_diameter(s.image, s.box, params=e).n_points

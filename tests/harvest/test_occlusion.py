@@ -145,7 +145,7 @@ def test_median_disc_outvotes_one_wrong_fit(monkeypatch):
             "edges": (cx, cy - 0.1, 15.9)}  # fmt: skip
     seen = []
 
-    def fake(image, box, params=None, mask=None, cache=None):
+    def fake(image, box, params=None, mask=None, cache=None, amodal=None):
         seen.append(params.source)
         x, y, r = fits[params.source]
         return DiameterResult(center_px=(x, y), radius_px=r, diameter_px=2 * r, valid=True)
@@ -157,7 +157,7 @@ def test_median_disc_outvotes_one_wrong_fit(monkeypatch):
     fits["guided"] = None  # an invalid fit drops out: the median of the other two
     fake_invalid = fake
 
-    def some_invalid(image, box, params=None, mask=None, cache=None):
+    def some_invalid(image, box, params=None, mask=None, cache=None, amodal=None):
         if fits[params.source] is None:
             return DiameterResult(reason="no circle")
         return fake_invalid(image, box, params, mask)
@@ -166,3 +166,23 @@ def test_median_disc_outvotes_one_wrong_fit(monkeypatch):
     res = occlusion_rate(s.image, s.box, mask)
     assert res.circle_source == "median_of_2"
     assert res.circle == pytest.approx((cx + 3.5, cy - 3.55, 19.95))
+
+
+def test_amodal_mask_confirms_the_disc_outline_and_picks_the_value():
+    s = make_scene(radius=24.0, colour=(200, 190, 40), occluder_frac=0.45, seed=4)
+    mask = coarse_mask(s.visible, shift=0)
+    amodal = np.roll(s.amodal, 1, 0)  # a predicted amodal mask, a pixel off
+    res = occlusion_rate(s.image, s.box, mask, amodal=amodal)
+    assert res.source == "amodal_disc" and res.value == res.mask
+    assert res.circle_source == "median_of_3" and abs(res.value - s.occlusion) < 0.03
+    truth_ratio = 1 - (mask & amodal).sum() / amodal.sum()
+    assert res.amodal == pytest.approx(truth_ratio)
+    ratio = occlusion_rate(
+        s.image, s.box, mask, OcclusionParams(amodal_value="ratio"), amodal=amodal
+    )
+    assert ratio.source == "amodal" and ratio.value == res.amodal and ratio.mask == res.mask
+    # a disc given from outside was not fitted on the confirmed outline: the ratio is the value
+    given = occlusion_rate(s.image, s.box, mask, circle=res.circle, amodal=amodal)
+    assert given.source == "amodal" and given.value == res.amodal and given.mask == res.mask
+    with pytest.raises(ValueError, match="amodal_value"):
+        OcclusionParams(amodal_value="union")

@@ -75,12 +75,17 @@ def test_round_occluders_do_not_bend_the_circle(colour):
 
 def test_amodal_masks_give_the_exact_occlusion_and_the_full_outline():
     s = make_scene(radius=45.0, colour=YELLOW, occluder_frac=0.65, seed=5)
-    rec = run(s, detections(s, amodal=True))
+    det = detections(s, amodal=True)
+    rec = run(s, det, occlusion=OcclusionParams(amodal_value="ratio"))
     truth = 1.0 - s.visible.sum() / s.amodal.sum()
     assert rec.occlusion_source == "amodal"
     assert rec.occlusion == pytest.approx(truth, abs=1e-4)  # records round to 4 decimals
     assert rec.occlusion_amodal == rec.occlusion
     assert rec.occlusion_mask is not None and abs(rec.occlusion_mask - truth) < 0.05
+    # by default the value is the visible mask against the disc the amodal mask confirms
+    default = run(s, det)
+    assert default.occlusion_source == "amodal_disc"
+    assert default.occlusion == rec.occlusion_mask and default.occlusion_amodal == rec.occlusion
     # the box is the visible part only; the amodal contour still gives the whole disc, and
     # millimetres take depth on the visible pixels (the leaf in front is 80 mm nearer)
     assert rec.box[2] - rec.box[0] < 50
@@ -164,6 +169,8 @@ def test_use_amodal_false_reads_an_amodal_model_as_a_visible_one():
     det = detections(s, amodal=True)
     with_amodal = run(s, det)
     without = run(s, det, use_amodal=False)
-    assert with_amodal.occlusion_source == "amodal" and with_amodal.occlusion_amodal is not None
+    assert (
+        with_amodal.occlusion_source == "amodal_disc" and with_amodal.occlusion_amodal is not None
+    )
     assert without.occlusion_source == "mask" and without.occlusion_amodal is None
     assert abs(without.occlusion - s.occlusion) < 0.05

@@ -37,8 +37,10 @@ def test_oracle_masks_give_exact_amodal_and_close_visible_occlusion(bench, tmp_p
     assert fit["occlusion"]["all"]["occlusion"]["rmse"] < 0.1 and fit["post_ms_per_fruit"] > 0
     amodal, visible, box = models["oracle-amodal"], models["oracle-visible"], models["oracle-box"]
     assert amodal["matched"] == amodal["gt_fruits"] > 5  # GT boxes match themselves
-    assert amodal["occlusion"]["all"]["occlusion"]["rmse"] < 1e-4
-    assert set(amodal["sources"]) == {"amodal"} and set(visible["sources"]) == {"mask"}
+    # the ratio of exact masks is exact; the value acted on is the amodal-confirmed disc's
+    assert amodal["occlusion"]["all"]["amodal"]["rmse"] < 1e-4
+    assert amodal["occlusion"]["all"]["occlusion"]["rmse"] < 0.1
+    assert set(amodal["sources"]) == {"amodal_disc"} and set(visible["sources"]) == {"mask"}
     assert visible["with_occlusion"] == amodal["with_occlusion"] == 1.0
     assert visible["occlusion"]["all"]["occlusion"]["rmse"] < 0.1
     assert visible["circle_fit_vs_amodal"]["all"]["circle_fit"]["n"] == 0
