@@ -114,15 +114,16 @@ class HarvestPipeline:
             :class:`~fruitnet.structures.detections.Detections`. Frames are RGB; a ``predict``
             with a ``bgr`` keyword (fruitnet's torch ``Predictor``) is called with ``bgr=False``.
             Instance masks are used when the detections carry them: the diameter circle is
-            fitted on the contour of the amodal mask (``amodal_masks``); with a visible mask
-            only, on the image edges within the mask (``mask_diameter="edges"``, falling back
-            to the mask's contour) or on its contour (``"contour"``); without masks on the
-            image edges. Occlusion is the visible mask against a reference disc
-            (``OcclusionParams.circle``: by default the median of the circles fitted on the
-            mask's contour, on the image edges along it and on the image edges), fitted with an
-            amodal mask on the stretches of the outline it confirms as the fruit's own edge
-            (``OcclusionParams.amodal_value="ratio"``: ``1 - visible/amodal`` instead), else the
-            colour rule (see :class:`FruitRecord`).
+            fitted on the visible mask's contour where the amodal mask (``amodal_masks``)
+            confirms it as the fruit's edge (falling back to the amodal mask's own contour,
+            whose guessed outline errs more); with a visible mask only, on the image edges
+            within the mask (``mask_diameter="edges"``, falling back to the mask's contour) or
+            on its contour (``"contour"``); without masks on the image edges. Occlusion is the
+            visible mask against a reference disc (``OcclusionParams.circle``: by default the
+            median of the circles fitted on the mask's contour, on the image edges along it and
+            on the image edges), with an amodal mask fitted on the stretches of the outline it
+            confirms as the fruit's own edge (``OcclusionParams.amodal_value="ratio"``:
+            ``1 - visible/amodal`` instead), else the colour rule (see :class:`FruitRecord`).
         camera: Intrinsics, or a path to a camera file (needed for mm and 3-D outputs).
         steps: Subset of :data:`STEPS` to run (default: all).
         hand_eye: Camera mounting, for base-frame outputs.
@@ -347,12 +348,14 @@ class HarvestPipeline:
         if "diameter" not in self.steps and "occlusion" not in self.steps:
             return None
         fruit_px = mask if mask is not None else frame.colour
-        contours = []  # (mask, box) whose contour to fit, best first
+        contours = []  # (mask, box, amodal mask confirming its outline) to fit, best first
+        if mask is not None:
+            contours.append((mask, box, amodal))
         full_box = None if amodal is None else _mask_box(amodal)
         if full_box is not None:  # the fruit's full extent, which may reach beyond the box
             union = np.concatenate([np.minimum(box[:2], full_box[:2]),
                                     np.maximum(box[2:], full_box[2:])])  # fmt: skip
-            contours.append((amodal, union))
+            contours.append((amodal, union, None))
         edges_first = mask is not None and amodal is None and self.mask_diameter == "edges"
         dia = None
         if edges_first:
@@ -361,13 +364,10 @@ class HarvestPipeline:
             dia = estimate_diameter(
                 frame.image, box, frame.depth, self.camera, self.diameter_params, mask=fruit_px
             )
-        if mask is not None:
-            contours.append((mask, box))
         params = replace(self.diameter_params, source="mask")
-        for contour, fit_box in contours if dia is None or not dia.valid else []:
-            dia = estimate_diameter(
-                frame.image, fit_box, frame.depth, self.camera, params, contour, fruit_px
-            )
+        for contour, fit_box, confirm in contours if dia is None or not dia.valid else []:
+            dia = estimate_diameter(frame.image, fit_box, frame.depth, self.camera, params,
+                                    contour, fruit_px, amodal=confirm)  # fmt: skip
             if dia.valid:
                 break
         if dia is None or (not dia.valid and not edges_first):

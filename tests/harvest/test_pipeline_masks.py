@@ -86,11 +86,26 @@ def test_amodal_masks_give_the_exact_occlusion_and_the_full_outline():
     default = run(s, det)
     assert default.occlusion_source == "amodal_disc"
     assert default.occlusion == rec.occlusion_mask and default.occlusion_amodal == rec.occlusion
-    # the box is the visible part only; the amodal contour still gives the whole disc, and
-    # millimetres take depth on the visible pixels (the leaf in front is 80 mm nearer)
+    # the box is the visible part only; the visible outline the amodal mask confirms still
+    # gives the whole disc, and millimetres take depth on the visible pixels (the leaf in front
+    # is 80 mm nearer)
     assert rec.box[2] - rec.box[0] < 50
     assert abs(rec.diameter_px - 90.0) < 1.5 and abs(rec.diameter_mm - 80.0) < 1.6
     np.testing.assert_allclose(rec.center_px, s.center, atol=1.0)
+
+
+def test_a_spilled_amodal_mask_does_not_set_the_diameter():
+    # a predicted amodal mask guesses the hidden outline and may spill well past the fruit; the
+    # diameter comes from the visible outline (the amodal mask only says which part to trust)
+    s = make_scene(radius=45.0, colour=YELLOW, occluder_frac=0.4, seed=5)
+    det = detections(s, amodal=True)
+    yy, xx = np.mgrid[: s.image.shape[0], : s.image.shape[1]]
+    spilled = (xx - s.center[0]) ** 2 + (yy - s.center[1]) ** 2 <= (1.3 * s.radius) ** 2
+    det.amodal_masks = spilled[None]
+    rec = run(s, det)
+    assert abs(rec.diameter_px - 90.0) < 1.5  # the spilled contour's circle would be 117 px
+    assert rec.occlusion_source == "amodal_disc" and abs(rec.occlusion - s.occlusion) < 0.03
+    assert rec.occlusion_amodal > s.occlusion + 0.2  # the ratio takes the spill at face value
 
 
 def test_amodal_occlusion_counts_only_visible_pixels_inside_the_amodal_mask():
