@@ -8,6 +8,8 @@ import pytest
 from fruitnet.active.perception import DetectorPerception, GroundTruthPerception, box_iou_np
 from fruitnet.structures.detections import Detections
 
+from .conftest import masks_to_boxes
+
 
 class FakeDetector:
     """Returns fixed detections (boxes offset from the target's visible box) for any frame."""
@@ -72,15 +74,17 @@ def test_a_segmentation_detector_gives_the_occlusion_from_its_masks(view):
     h, w = frame.rgb.shape[:2]
     amodal = frame.amodal_masks[0]
     visible = amodal.copy()
-    visible[: int(np.flatnonzero(amodal.any(1)).mean())] = False  # top half hidden
+    visible[int(np.flatnonzero(amodal.any(1)).mean()) :] = False  # bottom half hidden
+    box = masks_to_boxes(visible[None])  # the detector's box is its visible mask's
 
     def dets(rgb):
-        return Detections(frame.boxes[:1], [0.8], [0], masks=visible[None], image_shape=(h, w),
+        return Detections(box, [0.8], [0], masks=visible[None], image_shape=(h, w),
                           amodal_masks=amodal[None])  # fmt: skip
 
     obs = DetectorPerception(FakeDetector(dets)).observe(frame, 1)
     expect = 1 - visible.sum() / amodal.sum()
-    assert obs.occlusion == pytest.approx(expect) and abs(expect - frame.occlusion[0]) > 0.05
+    assert abs(expect - frame.occlusion[0]) > 0.05  # the masks', not the simulator's
+    assert obs.occlusion == pytest.approx(expect, abs=0.03)  # the disc the amodal mask confirms
     gt_only = DetectorPerception(FakeDetector(dets), mask_occlusion=False).observe(frame, 1)
     assert gt_only.occlusion == pytest.approx(frame.occlusion[0])
 
