@@ -249,8 +249,8 @@ def estimate_diameter(
             with ``params.source="mask"`` or ``"guided"``: only the points of the visible outline
             it confirms as the fruit's own edge are fitted, not those where an occluder cuts the
             fruit (:func:`~fruitnet.harvest.edges.confirmed_edges`, ``params.amodal_band``); all
-            of them when fewer than ``params.min_points`` are confirmed. The fitted circle must
-            still hold the whole visible contour.
+            of them when fewer than ``params.min_points`` are confirmed or no circle fits those.
+            The fitted circle must still hold the whole visible contour.
 
     Returns:
         A :class:`DiameterResult`; invalid (with a reason) instead of raising on bad input.
