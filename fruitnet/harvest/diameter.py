@@ -21,7 +21,7 @@ front). ``depth_reference="surface"`` keeps the paper's behaviour (median surfac
 
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 
 import numpy as np
 
@@ -242,9 +242,10 @@ def estimate_diameter(
             with ``params.source="mask"``.
         depth_mask: Optional ``[H, W]`` bool mask restricting the depth pixels instead of
             ``mask`` (fit the contour of an amodal mask, take depth on the visible one).
-        cache: Optional dict shared by calls on the same ``image``, ``box`` and ``mask`` with
-            different ``params.source`` (several circles of one fruit): the ROI's image edges
-            and mask contour are then extracted once.
+        cache: Optional dict shared by calls on the same ``image``, ``mask`` and ``amodal``
+            (several circles of one fruit, e.g. with different ``params.source``): the ROI's
+            image edges and mask contour are then extracted once, and a call repeating an
+            earlier one's box and ``params`` reuses its circle instead of fitting it again.
         amodal: Optional ``[H, W]`` bool amodal (full-extent) mask of the fruit ``mask`` shows,
             with ``params.source="mask"`` or ``"guided"``: only the points of the visible outline
             it confirms as the fruit's own edge are fitted, not those where an occluder cuts the
@@ -267,8 +268,37 @@ def estimate_diameter(
     if x2 - x1 < 4 or y2 - y1 < 4:
         return DiameterResult(reason="box too small inside the image")
     use_mask = p.source != "edges" and mask is not None and np.shape(mask)[:2] == (h, w)
+    with_amodal = use_mask and amodal is not None and np.shape(amodal)[:2] == (h, w)
     cache = {} if cache is None else cache
-    window = (x1, y1, x2, y2)
+    # the circle depends on the ROI, the box, the parameters and which masks take part: a call
+    # repeating an earlier one on this cache (the pipeline's diameter, then the occlusion's
+    # reference disc) reuses its circle
+    key = ("circle", tuple(float(v) for v in b), repr(p), use_mask,
+           id(amodal) if with_amodal else None)  # fmt: skip
+    if key not in cache:
+        cache[key] = _circle(image, b, (x1, y1, x2, y2), p, mask if use_mask else None,
+                             amodal if with_amodal else None, cache)  # fmt: skip
+    result = replace(cache[key])
+    if result.valid and depth is not None:
+        on_fruit = mask if depth_mask is None else depth_mask
+        _add_millimetres(result, np.asarray(depth), image.shape[:2], intrinsics, p, on_fruit)
+    return result
+
+
+def _circle(
+    image: np.ndarray,
+    b: np.ndarray,
+    window: tuple[int, int, int, int],
+    p: DiameterParams,
+    mask: np.ndarray | None,
+    amodal: np.ndarray | None,
+    cache: dict,
+) -> DiameterResult:
+    """The circle fit of :func:`estimate_diameter` on the ROI ``window`` (no millimetres):
+    image edges without ``mask``, else the mask's contour or the edges it guides, the points
+    ``amodal`` confirms first when given."""
+    h, w = image.shape[:2]
+    x1, y1, x2, y2 = window
 
     def image_edges() -> EdgePoints:
         key = ("edges", window, repr(p.edges))
@@ -282,16 +312,16 @@ def estimate_diameter(
             cache[key] = mask_edges(np.asarray(mask, bool)[y1:y2, x1:x2])
         return cache[key]
 
-    if use_mask and p.source == "mask":
+    if mask is not None and p.source == "mask":
         edges = contour()
-    elif use_mask:
+    elif mask is not None:
         roi_mask = np.asarray(mask, bool)[y1:y2, x1:x2]
         edges = guided_edges(None, roi_mask, band=p.guide_band, edges=image_edges(),
                              contour=contour())  # fmt: skip
     else:
         edges = image_edges()
     result = DiameterResult()
-    if use_mask and amodal is not None and np.shape(amodal)[:2] == (h, w):
+    if amodal is not None:
         pad = int(np.ceil(p.amodal_band)) + 2  # the amodal boundary just beyond the ROI counts
         ax1, ay1, ax2, ay2 = max(x1 - pad, 0), max(y1 - pad, 0), min(x2 + pad, w), min(y2 + pad, h)
         roi_amodal = np.asarray(amodal, bool)[ay1:ay2, ax1:ax2]
@@ -304,9 +334,6 @@ def estimate_diameter(
         _fit_circle(result, edges, b, (x1, y1), p)
     if result.valid and drop_non_finite(result, ("center_px", "radius_px", "diameter_px")):
         result.valid, result.reason = False, "the fitted circle is not finite"
-    if result.valid and depth is not None:
-        on_fruit = mask if depth_mask is None else depth_mask
-        _add_millimetres(result, np.asarray(depth), image.shape[:2], intrinsics, p, on_fruit)
     return result
 
 

@@ -261,6 +261,7 @@ def occlusion_rate(
     params: OcclusionParams | None = None,
     circle: tuple[float, float, float] | None = None,
     amodal: np.ndarray | None = None,
+    cache: dict | None = None,
 ) -> OcclusionResult:
     """Colour, mask and fused occlusion rates of the fruit in ``box``.
 
@@ -277,6 +278,9 @@ def occlusion_rate(
             it gives :attr:`OcclusionResult.amodal` and selects the outline the reference disc
             is fitted on (unless ``circle`` is given); the ``value`` is then one of the two
             (``params.amodal_value``).
+        cache: Optional dict shared with the :func:`~fruitnet.harvest.diameter.estimate_diameter`
+            calls already made on this fruit (same ``image``, ``mask`` and ``amodal``): a
+            reference-disc fit they already made is reused, not repeated.
 
     Returns:
         An :class:`OcclusionResult` (invalid with a reason on bad input); its rates lie in
@@ -301,7 +305,9 @@ def occlusion_rate(
     colour_px = fruit_colour_mask(image[y1:y2, x1:x2], p)
     source = "given"
     if circle is None:
-        circle, source = _reference_circle(image, b, colour_px, (x1, y1), mask, p, amodal)
+        circle, source = _reference_circle(
+            image, b, colour_px, (x1, y1), mask, p, amodal, {} if cache is None else cache
+        )
     if circle is None:
         return OcclusionResult(reason="no reference circle: no fruit edge or colour pixels")
     if np.size(circle) != 3 or not (is_finite(circle) and circle[2] > 0):
@@ -355,7 +361,8 @@ def _reference_circle(
     offset: tuple[int, int],
     mask: np.ndarray | None,
     p: OcclusionParams,
-    amodal: np.ndarray | None = None,
+    amodal: np.ndarray | None,
+    cache: dict,
 ) -> tuple[tuple[float, float, float] | None, str]:
     if p.circle not in CIRCLES:
         raise ValueError(f"OcclusionParams.circle must be one of {CIRCLES}, got {p.circle!r}")
@@ -363,9 +370,9 @@ def _reference_circle(
     if p.circle == "median" and mask is not None:
         # a predicted mask's outline is a pixel or two off, the image edges have texture and
         # neighbours in them: each cue alone goes wrong on some fruits, rarely two at once
-        shared: dict = {}  # the ROI's image edges and mask contour, extracted once
+        # one cache: the ROI's image edges and mask contour are extracted once
         fits = [estimate_diameter(image, box, params=replace(base, source=s), mask=mask,
-                                  cache=shared, amodal=amodal) for s in MEDIAN_SOURCES]  # fmt: skip
+                                  cache=cache, amodal=amodal) for s in MEDIAN_SOURCES]  # fmt: skip
         circles = [(*f.center_px, f.radius_px) for f in fits if f.valid]
         if circles:
             cx, cy, r = np.median(np.asarray(circles, np.float64), axis=0)
@@ -373,7 +380,8 @@ def _reference_circle(
     elif p.circle != "enclosing":
         tries = [(replace(base, source="mask"), "mask_fit")] if mask is not None else []
         for params, source in tries + [(replace(base, source="edges"), "fit")]:
-            fit = estimate_diameter(image, box, params=params, mask=mask, amodal=amodal)
+            fit = estimate_diameter(image, box, params=params, mask=mask, cache=cache,
+                                    amodal=amodal)  # fmt: skip
             if fit.valid:
                 return (*fit.center_px, fit.radius_px), source
     if mask is not None:

@@ -308,7 +308,10 @@ class HarvestPipeline:
         calyx_box: np.ndarray | None,
     ) -> None:
         box = np.asarray(rec.box)
-        dia = self._diameter(rec, frame, box, mask, amodal)
+        # this fruit's ROI edges, mask contour and circles, shared by the diameter and the
+        # occlusion's reference disc (which repeats the diameter's fit on the same mask)
+        cache: dict = {}
+        dia = self._diameter(rec, frame, box, mask, amodal, cache)
         valid = dia is not None and dia.valid
         center = np.asarray(dia.center_px) if valid else box_center(box)
         rec.center_px = center.tolist()
@@ -316,7 +319,8 @@ class HarvestPipeline:
             # box only: the diameter's image-edge circle; with a mask occlusion_rate fits its
             # reference disc on the mask and the image (OcclusionParams.circle)
             circle = (*dia.center_px, dia.radius_px) if valid and mask is None else None
-            occ = occlusion_rate(frame.image, box, mask, self.occlusion_params, circle, amodal)
+            occ = occlusion_rate(frame.image, box, mask, self.occlusion_params, circle, amodal,
+                                 cache)  # fmt: skip
             rec.occlusion, rec.occlusion_source = occ.value, occ.source
             rec.occlusion_colour, rec.occlusion_mask = occ.colour, occ.mask
             rec.occlusion_amodal = occ.amodal
@@ -344,9 +348,13 @@ class HarvestPipeline:
         box: np.ndarray,
         mask: np.ndarray | None,
         amodal: np.ndarray | None,
+        cache: dict,
     ) -> DiameterResult | None:
+        """The fruit's circle; ``cache`` is shared with the calls on the visible ``mask`` only
+        (:func:`~fruitnet.harvest.diameter.estimate_diameter`'s contract)."""
         if "diameter" not in self.steps and "occlusion" not in self.steps:
             return None
+        shared = cache if mask is not None else None
         fruit_px = mask if mask is not None else frame.colour
         contours = []  # (mask, box, amodal mask confirming its outline) to fit, best first
         if mask is not None:
@@ -355,26 +363,25 @@ class HarvestPipeline:
         if full_box is not None:  # the fruit's full extent, which may reach beyond the box
             union = np.concatenate([np.minimum(box[:2], full_box[:2]),
                                     np.maximum(box[2:], full_box[2:])])  # fmt: skip
-            contours.append((amodal, union, None))
+            contours.append((amodal, union, None))  # another mask: not on the cache
         edges_first = mask is not None and amodal is None and self.mask_diameter == "edges"
         dia = None
         if edges_first:
             # a predicted visible mask is coarser than the image's edges: fit the edges on the
             # mask's pixels first (Canny + RANSAC), the mask's own contour only when they fail
-            dia = estimate_diameter(
-                frame.image, box, frame.depth, self.camera, self.diameter_params, mask=fruit_px
-            )
+            dia = estimate_diameter(frame.image, box, frame.depth, self.camera,
+                                    self.diameter_params, mask=fruit_px, cache=shared)  # fmt: skip
         params = replace(self.diameter_params, source="mask")
         for contour, fit_box, confirm in contours if dia is None or not dia.valid else []:
             dia = estimate_diameter(frame.image, fit_box, frame.depth, self.camera, params,
-                                    contour, fruit_px, amodal=confirm)  # fmt: skip
+                                    contour, fruit_px, shared if contour is mask else None,
+                                    confirm)  # fmt: skip
             if dia.valid:
                 break
         if dia is None or (not dia.valid and not edges_first):
             # no mask, or no contour gave a circle: the image edges
-            dia = estimate_diameter(
-                frame.image, box, frame.depth, self.camera, self.diameter_params, mask=fruit_px
-            )
+            dia = estimate_diameter(frame.image, box, frame.depth, self.camera,
+                                    self.diameter_params, mask=fruit_px, cache=shared)  # fmt: skip
         if dia.valid and "diameter" in self.steps:
             rec.diameter_px, rec.diameter_mm = dia.diameter_px, dia.diameter_mm
             rec.diameter_inlier_ratio = dia.inlier_ratio

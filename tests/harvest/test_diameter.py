@@ -151,6 +151,37 @@ def test_a_shared_cache_extracts_once_and_changes_nothing(monkeypatch):
         assert a.center_px == b.center_px and a.radius_px == b.radius_px
 
 
+def test_a_repeated_call_on_a_shared_cache_reuses_its_circle(monkeypatch):
+    import fruitnet.harvest.diameter as dia
+
+    s = make_scene(radius=20.0, occluder_frac=0.3, seed=3)
+    mask = coarse_mask(s.visible, shift=0)
+    amodal = s.amodal.copy()
+    fits = []
+    real = dia._fit_circle
+    monkeypatch.setattr(dia, "_fit_circle", lambda *a: (fits.append(1), real(*a))[1])
+    params = DiameterParams(source="mask")
+    alone = estimate_diameter(s.image, s.box, s.depth, s.camera, params, mask, amodal=amodal)
+    n_alone = len(fits)
+    cache: dict = {}
+    first = estimate_diameter(s.image, s.box, s.depth, s.camera, params, mask, cache=cache,
+                              amodal=amodal)  # fmt: skip
+    again = estimate_diameter(s.image, s.box, params=params, mask=mask, cache=cache,
+                              amodal=amodal)  # fmt: skip
+    assert len(fits) == 2 * n_alone  # the second call on the cache fitted nothing
+    assert alone.valid and first == alone
+    assert again.center_px == alone.center_px and again.radius_px == alone.radius_px
+    # millimetres are per call: the cached circle is not the first call's result
+    assert first.diameter_mm is not None and again.diameter_mm is None and again is not first
+    # a different box, other parameters or another amodal mask fit again
+    shifted = np.asarray(s.box) + [1.0, 0.0, 1.0, 0.0]
+    estimate_diameter(s.image, shifted, params=params, mask=mask, cache=cache, amodal=amodal)
+    estimate_diameter(s.image, s.box, params=DiameterParams(source="mask", epsilon=2.0),
+                      mask=mask, cache=cache, amodal=amodal)  # fmt: skip
+    estimate_diameter(s.image, s.box, params=params, mask=mask, cache=cache, amodal=amodal.copy())
+    assert len(fits) > 2 * n_alone + 2
+
+
 def test_confirmed_edges_drop_the_outline_an_occluder_cuts():
     s = make_scene(radius=30.0, occluder_frac=0.4, seed=2)
     x1, y1, x2, y2 = (int(v) for v in s.box)

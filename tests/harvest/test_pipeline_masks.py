@@ -189,3 +189,26 @@ def test_use_amodal_false_reads_an_amodal_model_as_a_visible_one():
     )
     assert without.occlusion_source == "mask" and without.occlusion_amodal is None
     assert abs(without.occlusion - s.occlusion) < 0.05
+
+
+@pytest.mark.parametrize("amodal", [False, True])
+def test_the_occlusion_reuses_the_diameters_circle(monkeypatch, amodal):
+    import fruitnet.harvest.diameter as dia
+    import fruitnet.harvest.occlusion as occ
+
+    s = make_scene(radius=30.0, colour=GREEN, occluder_frac=0.3, seed=5)
+    det = detections(s, amodal=amodal)
+    fits = []
+    real = dia._fit_circle
+    monkeypatch.setattr(dia, "_fit_circle", lambda *a: (fits.append(1), real(*a))[1])
+    rec = run(s, det)
+    shared = len(fits)
+    # the same pipeline with the occlusion's fits on a cache of their own: one more fit
+    plain = occ.occlusion_rate
+    monkeypatch.setattr(occ, "occlusion_rate", lambda *a: plain(*a[:6]))
+    monkeypatch.setattr("fruitnet.harvest.pipeline.occlusion_rate", lambda *a: plain(*a[:6]))
+    fits.clear()
+    alone = run(s, det)
+    assert len(fits) == shared + 1
+    assert rec.occlusion == alone.occlusion and rec.diameter_px == alone.diameter_px
+    assert rec.occlusion_source == ("amodal_disc" if amodal else "mask")
