@@ -33,7 +33,12 @@ Usage::
 
     python benchmarks/seg_harvest_accuracy.py --data DIR [--weights [NAME=]W.pt ...] [--oracle]
         [--circle median,fit] [--visible-too] [--boxes-too] [--split val] [--n 100]
-        [--json results.json] [--md results.md]
+        [--calibrate CAL_DIR [--save-calibrators OUT]] [--json results.json] [--md results.md]
+
+``--calibrate CAL_DIR`` fits, for every mask model, an
+:class:`~fruitnet.harvest.occlusion_calibrator.OcclusionCalibrator` on its predictions on
+another generated set (``fruitnet synth --out CAL_DIR --segments --train 0 --val 300 --seed
+3``) and scores the model again with it on ``--data``: fitted and scored on different scenes.
 
 ``--circle`` runs every mask model once per visible-mask reference disc
 (``OcclusionParams.circle``: ``median`` of the contour / guided-edge / image-edge circles, the
@@ -64,6 +69,7 @@ from harvest_accuracy import VARIETY_HUES, angle_diff, in_frame, variety
 from fruitnet.data.synthetic import decode_rle
 from fruitnet.harvest.camera import Intrinsics
 from fruitnet.harvest.occlusion import OcclusionParams
+from fruitnet.harvest.occlusion_calibrator import fit_occlusion_calibrator
 from fruitnet.harvest.pipeline import HarvestPipeline
 from fruitnet.ops.boxes import box_iou
 from fruitnet.structures.detections import Detections
@@ -173,15 +179,19 @@ def match(recs: list, fruits: list[dict], thr: float) -> list[tuple[int, int]]:
     return pairs
 
 
-def evaluate(predict, kind: str, args, circle: str = "median") -> dict:
-    """Run one model over the split; per matched fruit samples and the counts. ``circle`` is
-    the visible-mask reference disc (``OcclusionParams.circle``)."""
+def evaluate(
+    predict, kind: str, args, circle: str = "median", calibrator=None, data: Path | None = None
+) -> dict:
+    """Run one model over the split of ``data`` (default ``args.data``); per matched fruit
+    samples and the counts. ``circle`` is the visible-mask reference disc
+    (``OcclusionParams.circle``), ``calibrator`` the pipeline's ``occlusion_calibrator``."""
     # one pipeline per variety, the colour rule set for it; process() is given the detections
     occ = {c: OcclusionParams(hue_ranges=hues, circle=circle) for c, hues in VARIETY_HUES.items()}
-    pipes = {c: HarvestPipeline(predict, steps=STEPS, occlusion=o) for c, o in occ.items()}
+    pipes = {c: HarvestPipeline(predict, steps=STEPS, occlusion=o, occlusion_calibrator=calibrator)
+             for c, o in occ.items()}  # fmt: skip
     samples, n_gt, n_pred, n_img, t0 = [], 0, 0, 0, time.perf_counter()
     post, n_post = 0.0, 0  # CPU seconds of one pipeline's process() and the fruits it saw
-    for stem, image, depth, cam, gt in frames(args.data, args.split, args.n):
+    for stem, image, depth, cam, gt in frames(data or args.data, args.split, args.n):
         n_img += 1
         dets = predict(image, gt)
         fruits = [o for o in gt["objects"] if o["kind"] == "fruit" and o["labeled"]]
@@ -212,6 +222,7 @@ def evaluate(predict, kind: str, args, circle: str = "median") -> dict:
                     "mask": r.occlusion_mask,
                     "amodal": r.occlusion_amodal,
                     "colour": r.occlusion_colour,
+                    "features": r.occlusion_features,
                     "d_px": r.diameter_px,
                     "d_mm": r.diameter_mm,
                     "true_d_px": f["diameter_px"],
@@ -342,6 +353,20 @@ def markdown(results: dict[str, dict]) -> str:
     return "\n".join(lines) + "\n"
 
 
+def calibrate(name: str, kind: str, predict, args):
+    """An OcclusionCalibrator fitted on ``predict``'s matched fruits of ``args.calibrate``."""
+    print(f"{name}: fitting a calibrator on {args.calibrate} …", file=sys.stderr, flush=True)
+    s = evaluate(predict, kind, args, args.circle[0], data=args.calibrate)["samples"]
+    pairs = [(x["features"], x["true"]) for x in s if x["features"] is not None]
+    meta = {"model": name, "data": str(args.calibrate), "split": args.split}
+    cal = fit_occlusion_calibrator(pairs, amodal=kind == "amodal", meta=meta)
+    if args.save_calibrators:
+        args.save_calibrators.mkdir(parents=True, exist_ok=True)
+        safe = "".join(c if c.isalnum() or c in "-_." else "_" for c in name)
+        cal.save(args.save_calibrators / f"{safe}.json")
+    return cal
+
+
 def dataset_names(data: Path) -> dict[int, str]:
     yml = data / "data.yaml"
     names = yaml.safe_load(yml.read_text()).get("names", {}) if yml.is_file() else {}
@@ -369,6 +394,13 @@ def main(argv: list[str] | None = None) -> int:
         default=["median"],
         help="visible-mask reference discs to compare, e.g. median,fit (OcclusionParams.circle)",
     )
+    ap.add_argument(
+        "--calibrate", type=Path, metavar="DIR",
+        help="also run each mask model with an OcclusionCalibrator fitted on its predictions on "
+        "DIR (another synthetic set, same --split), reported as 'NAME (calibrated)'",
+    )  # fmt: skip
+    ap.add_argument("--save-calibrators", type=Path, metavar="DIR",
+                    help="write each fitted calibrator to DIR/NAME.json")  # fmt: skip
     ap.add_argument("--split", default="val")
     ap.add_argument("--n", type=int, default=None, help="first N images (default: all)")
     ap.add_argument("--conf", type=float, default=0.25)
@@ -399,6 +431,12 @@ def main(argv: list[str] | None = None) -> int:
             label = name if circle == args.circle[0] else f"{name} (circle={circle})"
             print(f"{label}: {kind} …", file=sys.stderr, flush=True)
             results[label] = summarise(evaluate(predict, kind, args, circle))
+        if args.calibrate and kind != "box" and not name.startswith("oracle"):
+            cal = calibrate(name, kind, predict, args)
+            print(f"{name} (calibrated): {kind} …", file=sys.stderr, flush=True)
+            results[f"{name} (calibrated)"] = summarise(
+                evaluate(predict, kind, args, args.circle[0], cal)
+            )
     if args.json:
         meta = {k: str(v) if isinstance(v, Path) else v for k, v in vars(args).items()}
         args.json.write_text(json.dumps({"args": meta, "models": results}, indent=1))

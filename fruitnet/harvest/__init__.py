@@ -4,12 +4,14 @@ Files by concern: :mod:`camera` (intrinsics, back-projection, robust depth), :mo
 (hand-eye chains), :mod:`tracking` (IoU tracker, moving average), :mod:`edges` and
 :mod:`circlefit` (the image and geometry halves of the diameter method), :mod:`diameter`
 (Zhu et al., Biomimetics 2024), :mod:`occlusion` and :mod:`perception` (occlusion rate and
-active-perception rule, Zhang et al., Sensors 2026), :mod:`calyx` (pose and grasp points, Zhuang
-et al., Horticulturae 2026), :mod:`ripeness` (Mei et al., Agriculture 2025), :mod:`pipeline`
-(everything after a detector, instance masks included), :mod:`record` (its per-fruit result),
-:mod:`draw` and :mod:`analyze` (files in, json and previews out), :mod:`inputs` (frame conversion
-and the finiteness checks every function applies: a result a robot may act on is finite, or
-invalid with a reason, or bad input raises a ``ValueError`` naming the field).
+active-perception rule, Zhang et al., Sensors 2026), :mod:`occlusion_calibrator` (a learned
+occlusion rate from the mask estimates and the fruit's geometry, fitted on generated scenes),
+:mod:`calyx` (pose and grasp points, Zhuang et al., Horticulturae 2026), :mod:`ripeness` (Mei
+et al., Agriculture 2025), :mod:`pipeline` (everything after a detector, instance masks
+included), :mod:`record` (its per-fruit result), :mod:`draw` and :mod:`analyze` (files in, json
+and previews out), :mod:`inputs` (frame conversion and the finiteness checks every function
+applies: a result a robot may act on is finite, or invalid with a reason, or bad input raises a
+``ValueError`` naming the field).
 
 Example:
     >>> from fruitnet.harvest import Intrinsics, estimate_diameter
@@ -28,6 +30,7 @@ from fruitnet.harvest.occlusion import (
     calibrate_occlusion,
     occlusion_rate,
 )
+from fruitnet.harvest.occlusion_calibrator import OcclusionCalibrator, fit_occlusion_calibrator
 from fruitnet.harvest.perception import Action, Decision, PerceptionParams, decide
 from fruitnet.harvest.pipeline import FruitRecord, HarvestPipeline
 from fruitnet.harvest.ripeness import (
@@ -52,6 +55,7 @@ __all__ = [
     "IoUTracker",
     "MovingAverage",
     "OcclusionCalibration",
+    "OcclusionCalibrator",
     "OcclusionParams",
     "OcclusionResult",
     "PerceptionParams",
@@ -65,6 +69,7 @@ __all__ = [
     "colour_ripeness",
     "decide",
     "estimate_diameter",
+    "fit_occlusion_calibrator",
     "invert_transform",
     "match_calyces",
     "occlusion_rate",

@@ -21,6 +21,7 @@ from fruitnet.harvest.camera import Intrinsics, box_centre_depth
 from fruitnet.harvest.diameter import DiameterParams, DiameterResult, estimate_diameter
 from fruitnet.harvest.inputs import as_uint8_image, drop_non_finite, is_finite
 from fruitnet.harvest.occlusion import OcclusionParams, fruit_colour_mask, occlusion_rate
+from fruitnet.harvest.occlusion_calibrator import OcclusionCalibrator, occlusion_features
 from fruitnet.harvest.perception import Action, PerceptionParams, decide
 from fruitnet.harvest.record import NUMBERS, FruitRecord
 from fruitnet.harvest.ripeness import RipenessParams, colour_ripeness
@@ -149,6 +150,11 @@ class HarvestPipeline:
             (``best.pt``, or its ONNX export ``best.onnx``), or anything with
             ``predict_batch(images, boxes) -> [N, steps, 3]`` mm. Their records carry
             ``direction_mm`` (one batched forward per frame); ``None``: no direction.
+        occlusion_calibrator: An :class:`~fruitnet.harvest.occlusion_calibrator.OcclusionCalibrator`
+            (or the path of its JSON) fitted on this detector's predictions: fruits with the
+            masks it needs get its value (``occlusion_source="calibrated"``; the estimates it
+            read stay in ``occlusion_mask`` / ``occlusion_amodal``). Every fruit with a mask
+            reports its features (``FruitRecord.occlusion_features``) to fit one on.
     """
 
     def __init__(
@@ -169,6 +175,7 @@ class HarvestPipeline:
         mask_diameter: str = "edges",
         use_amodal: bool = True,
         direction=None,
+        occlusion_calibrator: OcclusionCalibrator | str | Path | None = None,
     ) -> None:
         self.predict = _rgb_predict(detector.predict if hasattr(detector, "predict") else detector)
         if isinstance(camera, (str, Path)):
@@ -195,6 +202,9 @@ class HarvestPipeline:
         self.position_avg = MovingAverage(window)
         self.diameter_avg = MovingAverage(window)
         self.direction = _direction_model(direction)
+        if isinstance(occlusion_calibrator, (str, Path)):
+            occlusion_calibrator = OcclusionCalibrator.load(occlusion_calibrator)
+        self.occlusion_calibrator = occlusion_calibrator
 
     def __call__(
         self,
@@ -325,6 +335,8 @@ class HarvestPipeline:
             rec.occlusion_colour, rec.occlusion_mask = occ.colour, occ.mask
             rec.occlusion_amodal = occ.amodal
             _note(rec, "occlusion", occ.reason)
+            if mask is not None:
+                self._calibrate(rec, occ, frame, box, dia, mask, amodal)
         z = dia.depth_mm if valid else None
         if z is None and ("position" in self.steps or "pose" in self.steps):
             z = self._centre_depth(frame.depth, box)
@@ -340,6 +352,21 @@ class HarvestPipeline:
         if "decision" in self.steps:
             d = decide(rec.confidence, rec.occlusion, frame.exploring, self.perception_params)
             rec.decision, rec.decision_reason = d.action.value, d.reason
+
+    def _calibrate(self, rec, occ, frame, box, dia, mask, amodal) -> None:
+        """The fruit's calibrator features and, with a calibrator, its calibrated occlusion."""
+        inlier = dia.inlier_ratio if dia is not None and dia.valid else 0.0
+        feats = occlusion_features(occ, box, frame.image.shape, rec.confidence, inlier, mask,
+                                   amodal)  # fmt: skip
+        rec.occlusion_features = feats
+        cal = self.occlusion_calibrator
+        if cal is None or feats is None:
+            return
+        if cal.amodal and amodal is None:
+            _note(rec, "occlusion", "the calibrator needs an amodal mask; left uncalibrated")
+            return
+        rec.occlusion = float(cal.predict(feats)[0])
+        rec.occlusion_source = "calibrated"
 
     def _diameter(
         self,

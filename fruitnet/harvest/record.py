@@ -20,7 +20,9 @@ class FruitRecord:
     ``"amodal_disc"`` (``occlusion_mask`` of a model predicting amodal masks too: the disc fitted
     on the outline its amodal mask confirms), ``"amodal"`` (``occlusion_amodal``,
     ``1 - visible/amodal``, with ``OcclusionParams.amodal_value="ratio"``), ``"colour"``
-    (``occlusion_colour``, box-only models) or ``"fused"``.
+    (``occlusion_colour``, box-only models), ``"fused"`` or ``"calibrated"`` (a pipeline's
+    :class:`~fruitnet.harvest.occlusion_calibrator.OcclusionCalibrator` on
+    ``occlusion_features``, the fruit's features it reads: set for every fruit with a mask).
     ``notes`` collects the reasons of every step that could not produce its value. Every number
     of a valid record is finite (a value that cannot be is ``None``, with a note). ``valid`` is
     False when the detection itself is unusable (a box or confidence that is not finite, a
@@ -45,6 +47,7 @@ class FruitRecord:
     occlusion_mask: float | None = None
     occlusion_amodal: float | None = None
     occlusion_source: str = ""
+    occlusion_features: dict[str, float] | None = None
     center_cam_mm: list[float] | None = None
     center_base_mm: list[float] | None = None
     center_cam_mm_avg: list[float] | None = None
@@ -79,6 +82,7 @@ NUMBERS = tuple(
     not in (
         "class_name",
         "occlusion_source",
+        "occlusion_features",  # finite by construction (occlusion_features)
         "decision",
         "decision_reason",
         "notes",
