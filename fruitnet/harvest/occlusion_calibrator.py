@@ -154,10 +154,8 @@ class OcclusionCalibrator:
             if missing:
                 raise ValueError(f"OcclusionCalibrator: features {missing} are missing")
             x = [[row[k] for k in self.features] for row in x]
-        x = np.asarray(x, np.float64).reshape(-1, len(self.features))
-        if not np.isfinite(x).all():
-            raise ValueError("OcclusionCalibrator: features must be finite")
-        return x
+        return _as_float32(np.asarray(x, np.float64).reshape(-1, len(self.features)),
+                           "OcclusionCalibrator")  # fmt: skip
 
     def to_dict(self) -> dict:
         """JSON-ready mapping (:meth:`from_dict` reads it back)."""
@@ -216,6 +214,14 @@ class OcclusionCalibrator:
             raise ValueError(f"{path}: {err}") from None
 
 
+def _as_float32(x: np.ndarray, who: str) -> np.ndarray:
+    """Features as the trees see them: scikit-learn's trees split float32 values, so rows are
+    rounded to float32 (held in float64); NaN, inf and values beyond float32 are refused."""
+    if not (np.isfinite(x).all() and (np.abs(x) < np.finfo(np.float32).max).all()):
+        raise ValueError(f"{who}: features must be finite numbers within float32 range")
+    return x.astype(np.float32).astype(np.float64)
+
+
 _ARRAYS = ("feature", "threshold", "left", "right", "value")
 _INT = ("feature", "left", "right")
 
@@ -259,10 +265,9 @@ def fit_occlusion_calibrator(
             raise ValueError(
                 f"fit_occlusion_calibrator: sample {i} has true rate {t!r}, not in [0, 1]"
             )
-    x = np.array([[f[k] for k in names] for f, _ in samples], np.float64)
+    x = _as_float32(np.array([[f[k] for k in names] for f, _ in samples], np.float64),
+                    "fit_occlusion_calibrator")  # fmt: skip
     y = np.array([t for _, t in samples], np.float64)
-    if not np.isfinite(x).all():
-        raise ValueError("fit_occlusion_calibrator: features must be finite")
     gbm = GradientBoostingRegressor(n_estimators=n_estimators, max_depth=max_depth,
                                     learning_rate=learning_rate, subsample=subsample,
                                     random_state=seed).fit(x, y)  # fmt: skip

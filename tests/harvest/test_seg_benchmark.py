@@ -55,3 +55,17 @@ def test_matching_is_greedy_by_score(bench):
     fruits = [{"visible_box": [0, 0, 10, 11]}, {"visible_box": [50, 50, 60, 60]}]
     assert bench.match(recs, fruits, 0.5) == [(1, 0)]  # the surer one takes the fruit
     assert bench.match(recs, fruits, 0.95) == []
+
+
+def test_calibrate_fits_on_another_set_and_saves_the_calibrator(bench, tmp_path):
+    pytest.importorskip("sklearn")
+    from fruitnet.harvest.occlusion_calibrator import FEATURES, OcclusionCalibrator
+
+    generate_dataset(tmp_path / "cal", train=0, val=12, imgsz=192, seed=2, workers=1)
+    names = bench.dataset_names(tmp_path / "cal")
+    args = SimpleNamespace(calibrate=tmp_path / "cal", circle=["median"], split="val", n=None,
+                           iou=0.5, data=None, save_calibrators=tmp_path / "cals")  # fmt: skip
+    cal = bench.calibrate("oracle visible", "visible", bench.oracle("visible", names), args)
+    assert cal.features == FEATURES and cal.meta["samples"] >= 50
+    saved = OcclusionCalibrator.load(tmp_path / "cals" / "oracle_visible.json")
+    assert saved.meta == cal.meta

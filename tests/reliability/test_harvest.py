@@ -41,6 +41,7 @@ from fruitnet.harvest import (
     colour_ripeness,
     decide,
     estimate_diameter,
+    fit_occlusion_calibrator,
     invert_transform,
     match_calyces,
     occlusion_rate,
@@ -770,6 +771,25 @@ def test_property_calibrate_occlusion(samples, step):
         assert cal.n_samples == 4 and all(0 < w < 1 for w in cal.weights)
 
 
+@corrupted((0.3, 0.8, 1.0, 0.0, 0.9, 0.7, 17.0, 0.85, 0.25, 1.0, 0.3), max_examples=30)
+def test_property_fit_occlusion_calibrator(values):
+    """One corrupted sample among valid ones: refused by name, or a calibrator whose value for
+    that sample is a rate."""
+    pytest.importorskip("sklearn")
+    from fruitnet.harvest.occlusion_calibrator import AMODAL_FEATURES
+
+    rng = np.random.default_rng(0)
+    good = [(dict(zip(AMODAL_FEATURES, rng.uniform(0, 1, len(AMODAL_FEATURES)))), float(t))
+            for t in rng.uniform(0, 1, 59)]  # fmt: skip
+    feats = dict(zip(AMODAL_FEATURES, values[:-1]))
+    cal = call(fit_occlusion_calibrator, good + [(feats, values[-1])], n_estimators=5,
+               expect=("sample", "features"))  # fmt: skip
+    if cal is not None:
+        out = call(cal.predict, feats, expect=("features",))
+        if out is not None:
+            assert out.shape == (1,) and 0.0 <= out[0] <= 1.0
+
+
 @pytest.mark.parametrize("cls", PARAMS, ids=lambda c: c.__name__)
 def test_property_params_fields(cls):
     """Each float parameter set to each bad value: refused by name, or the method stays safe."""
@@ -821,6 +841,7 @@ COVERED = {
     "estimate_diameter": test_property_estimate_diameter,
     "occlusion_rate": test_property_occlusion_rate,
     "calibrate_occlusion": test_property_calibrate_occlusion,
+    "fit_occlusion_calibrator": test_property_fit_occlusion_calibrator,
     "colour_ripeness": test_property_colour_ripeness,
     "class_ripeness": test_property_class_ripeness,
     "decide": test_property_decide,
